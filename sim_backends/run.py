@@ -281,6 +281,27 @@ def run_config(options: RunOptions, folder: Path) -> Path:
     return path
 
 
+def daemon_config(run_config_path: Path, urls: dict[str, Any], folder: Path) -> Path:
+    """A copy of a run config (:func:`run_config`) for ``cellctl daemon``: every
+    device address taken from the ``urls`` of ``cellctl sim serve``, so the
+    daemon, in its own process, reaches the simulated devices over the real
+    protocols (Modbus TCP, SLCAN on a pty, the frame server over HTTP)."""
+    import yaml
+
+    data = load_yaml(run_config_path)
+    data["conveyor"] = {**data.get("conveyor", {}), "url": urls["conveyor"]}
+    data["io"] = {**data.get("io", {}), "url": urls["io"]}
+    interface, _, channel = str(urls["servo"]).partition("://")
+    data["servo"] = {**data.get("servo", {}), "interface": interface, "channel": channel}
+    cameras = dict(data.get("cameras") or {})
+    cameras["devices"] = {name: {**device, "source": urls["cameras"]} if device.get("backend") == "sim" else device
+                          for name, device in (cameras.get("devices") or {}).items()}
+    data["cameras"] = cameras
+    path = folder / "cell.daemon.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
 # -- feeding and ground truth ----------------------------------------------------
 
 

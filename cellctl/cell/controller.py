@@ -141,14 +141,14 @@ class CellController:
     """Owns machine, interlocks, cycle worker and ledger; see the module docstring."""
 
     def __init__(self, config: CellConfig, devices: CellDevices, *, ledger_path: str | Path | None = None,
-                 photo_dir: str | Path | None = None, seed: int = 0, speed_fraction: float = 1.0,
+                 photo_dir: str | Path | None = None, seed: int = 0, speed_fraction: float | None = None,
                  interlock_config: InterlockConfig | None = None, acting_period_s: float = 0.01) -> None:
         self.config = config
         self.devices = devices
         self.ledger_path = Path(ledger_path or config.resolve(config.cycle.ledger))
         self.photo_dir = Path(photo_dir or config.resolve(config.cycle.photo_dir))
         self.seed = seed
-        self.speed_fraction = speed_fraction
+        self.speed_fraction = config.cycle.arm_speed_fraction if speed_fraction is None else speed_fraction
         self.interlock_config = interlock_config or InterlockConfig()
         self.acting_period_s = acting_period_s
         self.book: dict[str, float] = defaultdict(float)

@@ -59,6 +59,9 @@ class CycleConfig(BaseModel):
     release_timeout_s: Annotated[float, Field(gt=0)] = 1.0
     blow_off_s: Annotated[float, Field(gt=0)] = 0.15
     drop_height_mm: Annotated[float, Field(ge=0)] = 100.0
+    # Fraction of the arm's speed limits for the cycle's moves (accelerations by
+    # its square).  Start a new cell slow and raise it once the moves are proven.
+    arm_speed_fraction: Annotated[float, Field(gt=0, le=1)] = 1.0
     boxes: list[BoxConfig] = Field(default_factory=list)
     # The reject lane is the belt's end: a rejected item is not picked, the
     # belt carries it past the belt-end photo-eye into the reject bin.
