@@ -18,9 +18,15 @@ homing and jogging move a joint table, and forcing changes an output table.
 With devices (:class:`CellDevices`, :mod:`cellctl.daemon.devices`): Aborting
 quick-stops the drives and stops the conveyor (valves untouched), Stopping
 stops the conveyor and puts the outputs in their safe state, E-stop
-quick-stops at once, ``io``/``force_output`` go to the coupler.  Homing and
-jogging through the motion layer, and the production cycle in Execute, are
-not integrated yet: with devices they are refused with that reason.
+quick-stops at once, ``io``/``force_output`` go to the coupler.  With the whole
+cell (``cell=``, a :class:`~cellctl.cell.controller.CellController` that
+the daemon starts): the cell owns the acting states, the interlocks and the
+pick cycle in Execute; homing and jogging go to ``motion=``
+(:class:`ManualMotion`, :mod:`cellctl.daemon.motion`), and their commands
+complete when the motion ends.
+
+``status()["attention"]`` lists what an operator must do, one
+``{"what", "do"}`` per finding (:func:`operator_attention`).
 """
 
 from __future__ import annotations
@@ -30,8 +36,9 @@ import threading
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Callable, Protocol, runtime_checkable
 
+from cellctl.daemon.attention import operator_attention
 from cellctl.errors import SupervisorError
 from cellctl.logs import get_logger
 from cellctl.supervisor.packml import (
@@ -63,6 +70,23 @@ class Controller(Protocol):
 
     def status(self) -> dict[str, Any]: ...
     def command(self, name: str, **args: Any) -> int: ...
+    def resolve_item(self, item_id: str, outcome: str, note: str) -> int:
+        """The operator's decision for an item that needs attention (ledger ``resolve``)."""
+        ledger = self.cell.ledger if self.cell is not None else self.ledger
+        if ledger is None:
+            raise SupervisorError("this daemon runs without the item ledger")
+        if outcome not in ("placed", "rejected"):
+            raise SupervisorError(f"outcome {outcome!r} is not one of placed, rejected")
+        from cellctl.errors import CellError
+
+        try:
+            ledger.resolve(item_id, outcome, note)
+        except KeyError as err:
+            raise SupervisorError(f"no item {item_id!r} in the ledger") from err
+        except CellError as err:
+            raise SupervisorError(str(err)) from err
+        return self._immediate(f"resolve {item_id} as {outcome}")
+
     def wait(self, serial: int, timeout_s: float) -> dict[str, Any]: ...
     def items(self, limit: int = 100) -> list[dict[str, Any]]: ...
     def logs(self, lines: int = 50) -> list[dict[str, Any]]: ...
@@ -71,6 +95,21 @@ class Controller(Protocol):
     def force_output(self, name: str, on: bool) -> int: ...
     def home(self, joint: str | None = None) -> int: ...
     def jog(self, **args: Any) -> int: ...
+
+
+class ManualMotion(Protocol):
+    """Homing and jogging through the motion layer (:mod:`cellctl.daemon.motion`).
+
+    ``done(ok, reason)`` is called once when a started motion ends."""
+
+    def home(self, joints: list[str] | None, done: Callable[[bool, str], None]) -> None: ...
+    def step_joint(self, joint: str, step_deg: float, done: Callable[[bool, str], None]) -> None: ...
+    def jog_joint(self, joint: str, speed_deg_s: float) -> None: ...
+    def step_cartesian(self, axis: str, step: float, frame: str, done: Callable[[bool, str], None]) -> None: ...
+    def jog_stop(self) -> None: ...
+    def abort(self) -> None: ...
+    def status(self) -> dict[str, Any]: ...
+    def close(self) -> None: ...
 
 
 class CellDevices(Protocol):
@@ -115,6 +154,8 @@ class PackMLController:
         joints: tuple[str, ...] = JOINTS,
         outputs: tuple[str, ...] = OUTPUTS,
         complete_acting_states: bool = True,
+        cell: Any = None,
+        motion: ManualMotion | None = None,
     ) -> None:
         self.machine = machine or PackMLMachine()
         self.devices = devices
@@ -123,6 +164,10 @@ class PackMLController:
         # False when another owner of the machine (e.g. the cell controller's
         # acting-state loop) runs the acting states' actions and completes them.
         self.complete_acting_states = complete_acting_states
+        self.cell = cell
+        self.motion = motion
+        #: The last transition that stopped, held or suspended the machine (for the attention list).
+        self.last_stop: Transition | None = None
         self._serials = itertools.count(1)
         # Re-entrant: the machine calls _on_transition from inside command().
         self._lock = threading.RLock()
@@ -145,6 +190,11 @@ class PackMLController:
         snapshot["devices"] = list(self.devices.names) if self.devices is not None else []
         snapshot["homed"] = dict(self._homed)
         snapshot["joints_deg"] = dict(self._joints_deg)
+        if self.motion is not None:
+            snapshot.update(self.motion.status())
+        if self.cell is not None:
+            snapshot["cycle"] = self.cell.status()
+        snapshot["attention"] = operator_attention(self)
         return snapshot
 
     def items(self, limit: int = 100) -> list[dict[str, Any]]:
@@ -187,6 +237,11 @@ class PackMLController:
             if self.devices is not None:
                 self.devices.quick_stop()  # first: the drives must not wait for the machine
         finally:
+            if self.motion is not None:
+                try:
+                    self.motion.abort()  # no further homing group, no jog restart
+                except Exception as err:
+                    log.error("manual motion abort failed", error=str(err))
             # Abort even when the quick stop failed (its error still goes back to the caller).
             with self._lock:
                 state = self.machine.state
@@ -200,6 +255,9 @@ class PackMLController:
 
     def home(self, joint: str | None = None) -> int:
         self.machine.require_manual_motion("homing")
+        if self.motion is not None:
+            joints = [self._joint(joint)] if joint else None
+            return self._motion(f"home {joint or 'all'}", lambda done: self.motion.home(joints, done))
         self._not_with_devices("homing")
         names = [self._joint(joint)] if joint else list(self._homed)
         # Dry-run: homing is instantaneous; with devices the motion layer homes in sequence.
@@ -209,7 +267,14 @@ class PackMLController:
         return self._immediate(f"home {joint or 'all'}")
 
     def jog(self, **args: Any) -> int:
+        if args.get("stop"):  # ending a jog is always allowed
+            if self.motion is not None:
+                self.motion.jog_stop()
+            self._jog_speed_deg_s.clear()
+            return self._immediate("jog stop")
         self.machine.require_manual_motion("jogging")
+        if self.motion is not None:
+            return self._motion_jog(args)
         self._not_with_devices("jogging")
         if "joint" in args:
             name = self._joint(args["joint"])
@@ -228,6 +293,23 @@ class PackMLController:
             self.devices.set_output(name, bool(on))
         self._outputs[name] = bool(on)
         return self._immediate(f"force {name}={int(on)}")
+
+    def resolve_item(self, item_id: str, outcome: str, note: str) -> int:
+        """The operator's decision for an item that needs attention (ledger ``resolve``)."""
+        ledger = self.cell.ledger if self.cell is not None else self.ledger
+        if ledger is None:
+            raise SupervisorError("this daemon runs without the item ledger")
+        if outcome not in ("placed", "rejected"):
+            raise SupervisorError(f"outcome {outcome!r} is not one of placed, rejected")
+        from cellctl.errors import CellError
+
+        try:
+            ledger.resolve(item_id, outcome, note)
+        except KeyError as err:
+            raise SupervisorError(f"no item {item_id!r} in the ledger") from err
+        except CellError as err:
+            raise SupervisorError(str(err)) from err
+        return self._immediate(f"resolve {item_id} as {outcome}")
 
     def wait(self, serial: int, timeout_s: float) -> dict[str, Any]:
         with self._lock:
@@ -273,6 +355,8 @@ class PackMLController:
 
     def close(self) -> None:
         self._remove_listener()
+        if self.motion is not None:
+            self.motion.close()
         if self.devices is not None:
             self.devices.close()
 
@@ -281,6 +365,36 @@ class PackMLController:
     def _mode(self, mode: str) -> int:
         self.machine.set_mode(UnitMode.parse(mode), source="api")
         return self._immediate(f"mode {mode}")
+
+    def _motion(self, name: str, start: Callable[[Callable[[bool, str], None]], None]) -> int:
+        """A motion command whose serial completes when the motion ends."""
+        serial = next(self._serials)
+        tracked = _Tracked(serial, name, None, self.machine.sequence)
+        with self._lock:
+            self._track(tracked)
+
+        def done(ok: bool, reason: str = "") -> None:
+            tracked.finish("done" if ok else "failed", reason)
+
+        try:
+            start(done)
+        except BaseException as err:
+            tracked.finish("failed", str(err))
+            raise
+        return serial
+
+    def _motion_jog(self, args: dict[str, Any]) -> int:
+        motion = self.motion
+        if "joint" in args:
+            name = self._joint(args["joint"])
+            if args.get("step_deg") is not None:
+                step = float(args["step_deg"])
+                return self._motion(f"jog {name} {step:+g} deg", lambda done: motion.step_joint(name, step, done))
+            motion.jog_joint(name, float(args["speed_deg_s"]))  # continuous: each request is a keep-alive
+            return self._immediate(f"jog {name} at {float(args['speed_deg_s']):+g} deg/s")
+        axis, step, frame = args.get("axis"), float(args.get("step")), args.get("frame", "world")
+        return self._motion(f"jog {axis} {step:+g} in {frame}",
+                            lambda done: motion.step_cartesian(axis, step, frame, done))
 
     def _not_with_devices(self, what: str) -> None:
         if self.devices is not None:
@@ -312,6 +426,13 @@ class PackMLController:
             tracked.finish("done")
 
     def _on_transition(self, transition: Transition) -> None:
+        if transition.to_state in (State.ABORTING, State.STOPPING, State.HOLDING, State.SUSPENDING):
+            self.last_stop = transition
+            if transition.to_state is State.ABORTING and self.motion is not None:
+                try:
+                    self.motion.abort()
+                except Exception as err:
+                    log.error("manual motion abort failed", error=str(err))
         with self._lock:
             pending = [t for t in self._tracked.values() if t.outcome == "pending"]
         for tracked in pending:

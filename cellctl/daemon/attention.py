@@ -1,0 +1,147 @@
+"""What the operator must do now: the ``attention`` list of ``cellctl status``.
+
+Every finding is ``{"what": ..., "do": ...}`` in an operator's words (issue 7:
+"every fault that needs an operator tells them, in ``cellctl status``, what
+happened and what to do").  The findings come from what the daemon can see:
+the PackML state and the reason of the command that put it there, the
+safety and vacuum inputs of the I/O coupler, the drives' fault codes, and
+the ledger's items that need attention.  A fault the cell recovers from by
+itself (a short air-pressure drop: Suspended, then Execute again) is listed
+too, with "nothing to do" advice, so the operator knows why it waits.
+
+>>> from types import SimpleNamespace as NS
+>>> inputs = {"estop_healthy": False, "door_closed": True, "air_pressure_ok": True, "vacuum": [False] * 4}
+>>> findings = findings_for(state="Aborted", stop_reason="E-stop chain opened", inputs=inputs)
+>>> findings[0]["what"]
+'The E-stop chain is open (an E-stop button is pressed or the safety relay is open).'
+>>> "cellctl clear" in findings[0]["do"]
+True
+"""
+
+from __future__ import annotations
+
+from typing import Any, Iterable
+
+# Above this many flagged items the list names the first few and the count.
+MAX_ITEMS_LISTED = 5
+
+RESTART = "then `cellctl clear`, `cellctl reset` and `cellctl start`"
+
+
+def findings_for(*, state: str, stop_reason: str = "", stop_source: str = "", inputs: dict[str, Any] | None = None,
+                 io_error: str = "", drive_faults: dict[str, str] | None = None,
+                 flagged_items: Iterable[dict[str, Any]] = (), held_item: str | None = None,
+                 cycle_error: str = "", homing_error: str = "") -> list[dict[str, str]]:
+    """The findings for one snapshot of the cell (pure, for tests and docs)."""
+    out: list[dict[str, str]] = []
+
+    def add(what: str, do: str) -> None:
+        out.append({"what": what, "do": do})
+
+    if io_error:
+        add(f"The I/O coupler does not answer ({io_error}).",
+            "Check the coupler's power and its network cable; the daemon reconnects by itself when it answers. "
+            + ("If it stays down, " + RESTART + " once it is back." if state == "Aborted" else ""))
+    if inputs is not None:
+        if not inputs.get("estop_healthy", True):
+            add("The E-stop chain is open (an E-stop button is pressed or the safety relay is open).",
+                "Make sure the cell is safe, release the E-stop, " + RESTART + ".")
+        if not inputs.get("door_closed", True):
+            add("The cell door is open.", "Close the door when nobody is inside, " + RESTART + ".")
+        if not inputs.get("air_pressure_ok", True):
+            add("The air pressure is low (pressure switch open).",
+                "Check the compressor and the air supply. The cell waits in Suspended and resumes by itself "
+                "once the pressure has been back for a few seconds.")
+        vacuum = list(inputs.get("vacuum") or [])
+        holding = [str(pad) for pad, on in enumerate(vacuum, start=1) if on]
+        if holding and state != "Execute" and held_item is None:
+            add(f"Suction pad(s) {', '.join(holding)} hold something that the ledger does not expect.",
+                "Switch to Maintenance (`cellctl mode maintenance`), hold the item, release it with "
+                "`cellctl io --force valve_N=0` for each pad, put it aside and resolve it with "
+                "`cellctl resolve ITEM --outcome rejected --note TEXT`; Start is refused until the pads are free.")
+        elif held_item is not None and state != "Execute":
+            if holding:
+                add(f"Item {held_item} is held by the suction pads.",
+                    "`cellctl reset` and `cellctl start` carry it on into its box.")
+            else:
+                add(f"Item {held_item} should be in the pads, but no vacuum switch reports it.",
+                    "Look for it under the arm and between the belt and the boxes; the cycle flags it when it resumes.")
+    for drive, fault in sorted((drive_faults or {}).items()):
+        add(f"Drive {drive} reports a fault ({fault}).",
+            "`cellctl reset` clears it; if it comes back, check that drive's motor cable and brake before a restart.")
+    if homing_error:
+        add(f"Homing failed: {homing_error}.", "Check the joint named, then `cellctl home --joint NAME` again.")
+    if state == "Aborted" and not out:
+        why = stop_reason or "no reason recorded"
+        what = f"The cell stopped at once (Aborted): {why}."
+        if stop_source == "cycle" or cycle_error:
+            what = f"The pick cycle failed and the cell stopped at once (Aborted): {cycle_error or why}."
+        add(what, "Fix the cause named, " + RESTART + ".")
+    elif state == "Held":
+        add(f"The cell is held{' by ' + stop_source if stop_source else ''}.", "`cellctl unhold` to continue.")
+    elif state == "Suspended" and not any("air pressure" in f["what"] for f in out):
+        add(f"The cell is suspended: {stop_reason or 'waiting for its supply'}.",
+            "It resumes by itself when the condition clears; `cellctl unsuspend` otherwise.")
+    elif state == "Stopped" and stop_source not in ("", "controller", "shutdown"):
+        add(f"The cell is stopped ({stop_reason or 'Stop from ' + stop_source}).",
+            "`cellctl reset` and `cellctl start` to produce again.")
+    items = list(flagged_items)
+    for item in items[:MAX_ITEMS_LISTED]:
+        attention = item.get("attention") or {}
+        step = attention.get("step") or "?"
+        reason = attention.get("reason") or "no reason recorded"
+        add(f"Item {item['item_id']} needs attention: {reason} (step {step}).",
+            _find_item_advice(step) + f" Then `cellctl resolve {item['item_id']} --outcome placed|rejected "
+            "--note TEXT` records what you did.")
+    if len(items) > MAX_ITEMS_LISTED:
+        add(f"{len(items) - MAX_ITEMS_LISTED} more items need attention.", "`cellctl items --state needs_attention` lists them.")
+    return out
+
+
+def _find_item_advice(step: str) -> str:
+    """Where to look for an item whose whereabouts the cell does not know."""
+    return {
+        "model": "It is at the model station (under the entry camera) or just past it on the belt.",
+        "index": "It is on the belt between the model station and the pick station, or past the belt end in the reject bin.",
+        "recognize": "It is on the belt at the pick station.",
+        "pick": "It is on the belt at the pick station, in the suction pads, or fallen near the belt.",
+        "place": "It is in the suction pads, in or beside its box, or fallen between the belt and the box rack.",
+    }.get(step, "Look along the belt, in the pads and at the box rack.")
+
+
+def operator_attention(controller: Any) -> list[dict[str, str]]:
+    """The findings of a running :class:`~cellctl.daemon.controller.PackMLController`."""
+    machine = controller.machine
+    state = machine.state.title
+    last = getattr(controller, "last_stop", None)
+    inputs = None
+    io_error = ""
+    if controller.devices is not None:
+        try:
+            inputs = controller.devices.read_io().get("inputs")
+        except Exception as err:  # a DriverError: the coupler is the finding
+            io_error = str(err)
+    drive_faults: dict[str, str] = {}
+    flagged: list[dict[str, Any]] = []
+    held_item = None
+    cycle_error = ""
+    cell = getattr(controller, "cell", None)
+    if cell is not None:
+        try:
+            drive_faults = cell.drive_faults()
+        except Exception as err:
+            drive_faults = {"link": f"cannot read the drives: {err}"}
+        ledger = cell.ledger
+        if ledger is not None:
+            flagged = [r.as_dict() for r in ledger.items(states=("needs_attention",))]
+            held = ledger.items(states=("held",))
+            held_item = held[0].item_id if held else None
+        if cell.worker is not None:
+            cycle_error = cell.worker.last_error if state == "Aborted" else ""
+    homing_error = ""
+    motion = getattr(controller, "motion", None)
+    if motion is not None:
+        homing_error = motion.status().get("motion_error", "") or ""
+    return findings_for(state=state, stop_reason=last.reason if last else "", stop_source=last.source if last else "",
+                        inputs=inputs, io_error=io_error, drive_faults=drive_faults, flagged_items=flagged,
+                        held_item=held_item, cycle_error=cycle_error, homing_error=homing_error)
