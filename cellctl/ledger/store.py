@@ -42,7 +42,9 @@ import functools
 import hashlib
 import json
 import os
+import signal
 import sqlite3
+import sys
 import threading
 import uuid
 from collections.abc import Callable, Iterable, Iterator
@@ -200,6 +202,8 @@ class Ledger:
         run :meth:`recover` -- the controller calls it once at start-up.
         """
         path = Path(path)
+        if not readonly:
+            _load_write_hook()
         exists = path.exists()
         if not exists and (readonly or not create):
             raise LedgerError(f"{path}: no ledger there")
@@ -640,12 +644,18 @@ class Ledger:
             cur = self._db.cursor()
             try:
                 cur.execute("BEGIN IMMEDIATE")
+                # The crash-test hook (tests/cellctl/daemon/test_ledger_crash.py); None in production.
+                point = _WRITE_HOOK.enter() if _WRITE_HOOK is not None else None
                 try:
                     yield cur
                 except BaseException:
                     cur.execute("ROLLBACK")
                     raise
+                if point is not None:
+                    _WRITE_HOOK.reached(point, "before")
                 cur.execute("COMMIT")
+                if point is not None:
+                    _WRITE_HOOK.reached(point, "after")
             except sqlite3.DatabaseError as err:
                 raise LedgerError(f"{self.path}: ledger write failed: {err}") from err
             finally:
@@ -719,6 +729,126 @@ class Ledger:
             current_step=open_step.step if open_step else None,
             pose=_recognition(pose_row) if pose_row is not None else None,
         )
+
+
+# -- the crash-test hook of _write() ---------------------------------------------
+#
+# Only with CELLCTL_TEST_HOOKS=1 (read once, at the first read-write open):
+#   CELLCTL_LEDGER_KILL_AT="N:before" | "N:after"   SIGKILL this process at its N-th
+#       write (1-based, all ledgers of the process counted together): "before" =
+#       the statements ran, COMMIT not yet; "after" = right after COMMIT.
+#   CELLCTL_LEDGER_KILL_AT="METHOD[/STEP][#K]:before|after"   the same at the K-th
+#       (default 1st) write by that public method (and step), e.g.
+#       "begin_step/pick:before", "record_transition#3:after": stable when the
+#       number of earlier writes varies (recognition iterations, transitions).
+#   CELLCTL_LEDGER_TRACE=PATH   append one JSON line per write, before its
+#       statements: {"n", "method", "step", "item", "pid"}.
+# Method names are the public Ledger methods; "session_start" is the session
+# row of open() and "migrate" a schema migration.
+
+KILL_AT_ENV = "CELLCTL_LEDGER_KILL_AT"
+TRACE_ENV = "CELLCTL_LEDGER_TRACE"
+TEST_HOOKS_ENV = "CELLCTL_TEST_HOOKS"
+_PRIVATE_WRITERS = {"_prepare": "session_start", "_migrate": "migrate"}
+
+
+@dataclass(frozen=True)
+class WritePoint:
+    n: int
+    method: str
+    step: str | None
+    item: str | None
+
+
+class _WriteHook:
+    def __init__(self, kill_at: str | None, trace_path: str | None) -> None:
+        self.trace_path = trace_path
+        self.kill_n: int | None = None
+        self.kill_method: str | None = None
+        self.kill_step: str | None = None
+        self.kill_occurrence = 1
+        self.kill_when: str | None = None
+        self.count = 0
+        self._seen: dict[tuple[str, str | None], int] = {}
+        self._lock = threading.Lock()
+        if kill_at:
+            where, _, when = kill_at.strip().rpartition(":")
+            if when not in ("before", "after") or not where:
+                raise LedgerError(f"{KILL_AT_ENV}={kill_at!r}: expected N:before, N:after or METHOD[/STEP][#K]:before|after")
+            self.kill_when = when
+            if where.isdigit() and int(where) >= 1:
+                self.kill_n = int(where)
+            else:
+                name, _, occurrence = where.partition("#")
+                self.kill_method, _, step = name.partition("/")
+                self.kill_step = step or None
+                if not self.kill_method.isidentifier() or not (occurrence or "1").isdigit() or int(occurrence or 1) < 1:
+                    raise LedgerError(f"{KILL_AT_ENV}={kill_at!r}: expected N:before, N:after or METHOD[/STEP][#K]:before|after")
+                self.kill_occurrence = int(occurrence or 1)
+
+    def enter(self) -> tuple[WritePoint, bool]:
+        """Number this write (the caller holds the ledger's lock) and trace it."""
+        point = _calling_point()
+        with self._lock:
+            self.count += 1
+            point = WritePoint(self.count, point.method, point.step, point.item)
+            key = (point.method, point.step)
+            self._seen[key] = self._seen.get(key, 0) + 1
+            seen_method = sum(v for (m, _), v in self._seen.items() if m == point.method)
+        if self.kill_n is not None:
+            doomed = point.n == self.kill_n
+        elif self.kill_method is not None:
+            occurrence = self._seen[key] if self.kill_step is not None else seen_method
+            doomed = (point.method == self.kill_method and (self.kill_step is None or point.step == self.kill_step)
+                      and occurrence == self.kill_occurrence)
+        else:
+            doomed = False
+        if self.trace_path:
+            line = json.dumps({"n": point.n, "method": point.method, "step": point.step, "item": point.item,
+                               "pid": os.getpid()}) + "\n"
+            descriptor = os.open(self.trace_path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+            try:
+                os.write(descriptor, line.encode())  # one write(2) per line: whole lines even on SIGKILL
+            finally:
+                os.close(descriptor)
+        return point, doomed
+
+    def reached(self, entered: tuple[WritePoint, bool], when: str) -> None:
+        if entered[1] and when == self.kill_when:
+            os.kill(os.getpid(), signal.SIGKILL)
+
+
+def _calling_point() -> WritePoint:
+    """The public Ledger method (and its step and item) that opened this write."""
+    frame = sys._getframe(2)  # enter() <- _write() <- contextlib's __enter__ <- ...
+    while frame is not None:
+        code = frame.f_code
+        if code.co_filename == __file__ and code.co_name not in ("_write", "enter", "_calling_point"):
+            method = _PRIVATE_WRITERS.get(code.co_name, code.co_name)
+            local = frame.f_locals
+            item = local.get("item_id")
+            step = local.get("step")
+            return WritePoint(0, method, step if isinstance(step, str) else None,
+                              item if isinstance(item, str) else None)
+        frame = frame.f_back
+    return WritePoint(0, "unknown", None, None)
+
+
+_WRITE_HOOK: _WriteHook | None = None
+_WRITE_HOOK_ENV: tuple[str | None, str | None] | None = None
+
+
+def _load_write_hook() -> None:
+    """Read the hook's environment (once per value: every open of the process shares the count)."""
+    global _WRITE_HOOK, _WRITE_HOOK_ENV
+    if os.environ.get(TEST_HOOKS_ENV) != "1":
+        _WRITE_HOOK, _WRITE_HOOK_ENV = None, None
+        return
+    wanted = (os.environ.get(KILL_AT_ENV) or None, os.environ.get(TRACE_ENV) or None)
+    if wanted == _WRITE_HOOK_ENV:
+        return
+    _WRITE_HOOK = _WriteHook(*wanted) if any(wanted) else None
+    _WRITE_HOOK_ENV = wanted
 
 
 def _step(row: sqlite3.Row) -> StepRecord:
