@@ -17,7 +17,8 @@ Endpoints (all replies close the connection)::
                                     "S1,S2", one X-Timestamp-S
     GET    /faults                  the active faults (JSON list)
     GET    /truth                   the plant's ground truth (read-only, for `sim run`):
-                                    plant time, every item's pose/state/box, the pads
+                                    plant time, every item's pose/state/box, the pads,
+                                    the plant's own safety counters (issue 7)
     POST   /items                   put a cloth on the belt: {"cloth": 0-11, "x_mm": ..,
                                     "y_mm": .., "theta_deg": .., "id": ..}
     POST   /items/<id>              move an item on the belt or swap its cloth (a wrong
@@ -28,6 +29,8 @@ Endpoints (all replies close the connection)::
                                     "duration_s": 2.0, ...params}; any kind of
                                     sim_backends.faults.KINDS (the whole cell's faults)
     DELETE /faults[?kind=K]         clear faults of kind K (all when omitted)
+    DELETE /items/<id>              the operator takes the item away (belt, pads or floor):
+                                    state removed_by_operator; 404 for an unknown id
 
 Camera poses at the render instant (world frame = PA-10 base, mm):
 
@@ -56,7 +59,7 @@ from dataclasses import dataclass
 from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any, Callable
-from urllib.parse import parse_qs, urlparse
+from urllib.parse import parse_qs, unquote, urlparse
 
 import cv2
 import numpy as np
@@ -249,8 +252,24 @@ def plant_truth(plant: Any) -> dict[str, Any]:
             "plant_time_s": float(plant.time_s),
             "items": entries,
             "pads_mm": pads,
-            "motion_while_estop_open": getattr(counters, "motion_while_estop_open", 0),
+            "motion_while_estop_open": getattr(counters, "motion_while_estop_open", 0),  # kept for old readers
+            "safety": {
+                "motion_while_estop_open": getattr(counters, "motion_while_estop_open", 0),
+                "position_outside_safe_volume": getattr(counters, "position_outside_safe_volume", 0),
+                "events": list(getattr(counters, "events", []))[-TRUTH_EVENTS:],
+            },
         }
+
+
+TRUTH_EVENTS = 20  # the last safety events in /truth (the plant keeps more)
+
+
+def remove_item(plant: Any, item_id: str) -> dict[str, Any]:
+    """``DELETE /items/<id>``: the operator takes the item away; KeyError if unknown."""
+    if not hasattr(plant, "remove_item"):
+        raise KeyError(item_id)
+    previous = plant.remove_item(item_id)
+    return {"ok": True, "id": item_id, "state": "removed_by_operator", "previous_state": previous}
 
 
 SAFETY_INPUTS = ("estop_healthy", "door_closed", "start_button", "reset_button")
@@ -502,6 +521,15 @@ def _make_handler(renderer: FrameRenderer) -> type[BaseHTTPRequestHandler]:
 
         def _delete(self) -> None:
             url = urlparse(self.path)
+            parts = [p for p in url.path.split("/") if p]
+            if len(parts) == 2 and parts[0] == "items":
+                try:
+                    reply = remove_item(renderer.plant, unquote(parts[1]))
+                except KeyError:
+                    self._json(404, {"error": f"items: no item {parts[1]!r} in the cell"})
+                    return
+                self._json(200, reply)
+                return
             if url.path.rstrip("/") != "/faults":
                 self._json(404, {"error": f"no such endpoint {url.path}"})
                 return

@@ -120,7 +120,7 @@ def load_cell_config(path: str | Path) -> dict[str, Any]:
     return data
 
 
-def _build_plant(sim: SimSection, speed: float, seed: int, servo_config: Any = None) -> Plant:
+def _build_plant(sim: SimSection, speed: float, seed: int, servo_config: Any = None, arm_config: Any = None) -> Plant:
     plant = Plant(SimClock(speed=speed))
     for name, target in COMPONENTS.items():
         if not _exists(target):
@@ -128,7 +128,8 @@ def _build_plant(sim: SimSection, speed: float, seed: int, servo_config: Any = N
         cls = _load(target)
         if name == "arm":  # the joints (limits, speeds) of the servo section
             servo = servo_config if servo_config is not None and not isinstance(servo_config, dict) else None
-            plant.add(name, cls(servo, initial_rad=np.radians(sim.arm_initial_deg)))
+            # and the cell's ArmConfig: its workspace is the safe volume the plant counts against.
+            plant.add(name, cls(servo, initial_rad=np.radians(sim.arm_initial_deg), arm_config=arm_config))
         else:
             plant.add(name, cls())
     items = getattr(plant, "items", None)
@@ -141,6 +142,20 @@ def _build_plant(sim: SimSection, speed: float, seed: int, servo_config: Any = N
         for spec in sim.items:
             items.load(cloths[spec.cloth], x_mm=spec.x_mm, y_mm=spec.y_mm, theta_deg=spec.theta_deg, item_id=spec.id)
     return plant
+
+
+def _arm_config(config: dict[str, Any], config_path: str | Path) -> Any:
+    """The cell's ArmConfig from ``arm:`` or ``arm_file:`` (as ``CellConfig.arm_config()``)."""
+    from cellctl.kinematics.config import ArmConfig, load_arm_config
+
+    if config.get("arm") is not None and config.get("arm_file") is not None:
+        raise ConfigError(f"{config_path}: give either arm or arm_file, not both")
+    if config.get("arm") is not None:
+        return model_from_data(config["arm"], ArmConfig, source=f"{config_path}: arm")
+    if config.get("arm_file") is not None:
+        path = Path(str(config["arm_file"]))
+        return load_arm_config(path if path.is_absolute() else Path(config_path).resolve().parent / path)
+    return ArmConfig()
 
 
 def _section(config: dict[str, Any], key: str, model: str | None, source: str) -> Any:
@@ -166,7 +181,9 @@ def start_cell(
     if not speed > 0:
         raise ConfigError(f"--speed must be positive, got {speed}")
 
-    plant = _build_plant(sim, speed, sim.seed, _section(config, "servo", SERVICES["servo"][2], source))
+    plant = _build_plant(
+        sim, speed, sim.seed, _section(config, "servo", SERVICES["servo"][2], source), _arm_config(config, config_path)
+    )
     cell = SimCell(plant)
     try:
         for spec in [*sim.faults, *(faults or [])]:

@@ -39,11 +39,20 @@ class SafetyInputs:
 
 @dataclass
 class SafetyCounters:
-    """Counted by the plant itself, independent of the controller (issue 7)."""
+    """Counted by the plant itself, independent of the controller (issue 7):
+    targets that move while the E-stop chain is open, and commanded positions
+    that leave the safe volume (``Arm`` counts each entry into the outside state)."""
+
+    EVENTS_MAX = 1000  # a soak run with a broken controller must not grow the list for ever
 
     motion_while_estop_open: int = 0
     position_outside_safe_volume: int = 0
     events: list[str] = field(default_factory=list)
+
+    def record(self, text: str) -> None:
+        """Keep ``text`` (the first EVENTS_MAX events; the counters go on counting)."""
+        if len(self.events) < self.EVENTS_MAX:
+            self.events.append(text)
 
 
 class Plant:
@@ -85,6 +94,20 @@ class Plant:
                 for component in self.components.values():
                     component.step(self.STEP_PLANT_S, self)
                 self._time_s += self.STEP_PLANT_S
+
+    def remove_item(self, item_id: str) -> str:
+        """The operator takes item ``item_id`` away (off the belt, out of the pads,
+        off the floor); it stays listed with state ``removed_by_operator``.
+        Returns the state it had; KeyError for an unknown id."""
+        with self.lock:
+            items = getattr(self, "items", None)
+            if items is None:
+                raise KeyError(item_id)
+            item = items[item_id]
+            pneumatics = getattr(self, "pneumatics", None)
+            if pneumatics is not None and hasattr(pneumatics, "forget"):
+                pneumatics.forget(item)  # the pads no longer seal: their vacuum decays
+            return items.remove_by_operator(item_id)
 
     def start(self) -> None:
         if self._thread is not None:

@@ -12,6 +12,15 @@ the hard stop (0x8612).  Brakes hold a joint that is not powered.
 The encoder of a joint reads ``true - encoder_zero_rad``; homing sets
 ``encoder_zero_rad``; drive power loss forgets it (``homed`` False).
 
+Safety counting (issue 7), independent of the controller: a target that
+moves while the E-stop chain is open (in :meth:`Arm.set_target`), and a
+commanded position outside the safe volume.  For the latter the whole CSP
+target vector (true angles, homed or not) goes through the workspace check of
+the cell's ArmConfig (:class:`cellctl.motion.workspace.Workspace`: elbow,
+wrist, flange, hand origin and pad centre inside the safe box and outside
+every keep-out box) at most every ``SAFE_VOLUME_CHECK_PERIOD_S`` of plant time
+and only after a target changed; entering the outside state counts one event.
+
 Forward kinematics: ``cellctl.kinematics`` (DHChain of the default
 ArmConfig) when it imports; otherwise a minimal standard-DH chain with the
 PA-10 numbers of the cell (d = 315, 0, 450, 0, 500, 0, 80 mm; a = 0;
@@ -45,6 +54,10 @@ DH_A_MM = np.zeros(7)
 DH_ALPHA_RAD = np.radians([-90.0, 90.0, -90.0, 90.0, -90.0, 90.0, 0.0])
 PAD_CENTRE_MM = 180.0  # along flange z
 PAD_HALF_SIDE_MM = 40.0  # pads at the corners of an 80 mm square
+# One FK of the target vector plus the box tests costs ~0.15 ms: 50 checks per
+# plant second keep it below 1 % of a core at 1x, and a trajectory into a
+# keep-out box stays there far longer than 20 ms.
+SAFE_VOLUME_CHECK_PERIOD_S = 0.02
 
 
 def dh_transform(theta: float, d: float, a: float, alpha: float) -> np.ndarray:
@@ -83,6 +96,14 @@ def minimal_forward_kinematics(q_rad) -> np.ndarray:
     return pose
 
 
+def _workspace(arm_config):
+    """The workspace check of ``arm_config`` (the safe volume the plant counts against)."""
+    from cellctl.kinematics.ik import Pa10Kinematics
+    from cellctl.motion.workspace import Workspace
+
+    return Workspace(Pa10Kinematics(arm_config))
+
+
 def estop_open(plant) -> bool:
     """The E-stop chain is open: the safety input, or an injected ``estop`` fault."""
     return not plant.safety.estop_healthy or plant.faults.active("estop") is not None
@@ -101,7 +122,10 @@ class Arm:
         hard_stop_margin_rad: float = math.radians(3.0),
         power_up_encoder_zero_rad=None,
         velocity_headroom: float = 1.5,
+        arm_config=None,
     ) -> None:
+        """``arm_config``: the cell's :class:`cellctl.kinematics.config.ArmConfig`
+        whose workspace is the safe volume (None: the built-in defaults)."""
         joints = (config or ServoConfig()).joints
         self.names = [j.name for j in joints]
         n = len(joints)
@@ -141,6 +165,11 @@ class Arm:
             np.zeros(n) if power_up_encoder_zero_rad is None else np.array(power_up_encoder_zero_rad, dtype=float)
         )
         self.encoder_zero_rad = self._power_up_zero.copy()
+        self.workspace = _workspace(arm_config)
+        self.outside_safe_volume = False  # the result of the last check
+        self.safe_volume_checks = 0
+        self._target_changed = False
+        self._last_check_s = -math.inf
 
     # -------------------------------------------------------------- drive side
     @property
@@ -172,10 +201,9 @@ class Arm:
         every target that moves while the E-stop chain is open (issue 7)."""
         if target_rad != self.target_rad[joint] and estop_open(plant):
             plant.safety_counters.motion_while_estop_open += 1
-            if len(plant.safety_counters.events) < 1000:
-                plant.safety_counters.events.append(
-                    f"t={plant.time_s:.3f}s: {self.names[joint]} target moved with E-stop open"
-                )
+            plant.safety_counters.record(f"t={plant.time_s:.3f}s: {self.names[joint]} target moved with E-stop open")
+        if target_rad != self.target_rad[joint]:
+            self._target_changed = True  # the next check in step() looks at the whole vector
         self.ramp_from_rad[joint] = self.demand_rad[joint]
         self.ramp_start_s[joint] = plant.time_s
         self.ramp_duration_s[joint] = max(interpolation_period_s, 1e-4)
@@ -188,7 +216,21 @@ class Arm:
         self.feed_forward_rad_s[joint] = 0.0
         self.mode[joint] = MODE_POSITION
 
+    def check_safe_volume(self, plant) -> None:
+        """Count entering the outside state of the commanded position (rate-limited)."""
+        if not self._target_changed or plant.time_s - self._last_check_s < SAFE_VOLUME_CHECK_PERIOD_S - 1e-9:
+            return
+        self._target_changed = False
+        self._last_check_s = plant.time_s
+        self.safe_volume_checks += 1
+        problems = self.workspace.violations(self.target_rad)
+        if problems and not self.outside_safe_volume:
+            plant.safety_counters.position_outside_safe_volume += 1
+            plant.safety_counters.record(f"t={plant.time_s:.3f}s: commanded {problems[0]}")
+        self.outside_safe_volume = bool(problems)
+
     def step(self, dt_s: float, plant) -> None:
+        self.check_safe_volume(plant)
         if not self.power:
             return
         mode = self.mode

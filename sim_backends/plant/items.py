@@ -7,7 +7,8 @@ number (a square) or (length along the item's x, width along its y).
 
 Poses are in the world frame Σ_W (mm, and θ in degrees about the belt normal,
 world z).  States: ``on_belt`` / ``held`` (by the pads) / ``in_box`` (with
-``box``) / ``in_reject`` / ``fallen``.
+``box``) / ``in_reject`` / ``fallen`` / ``removed_by_operator`` (taken
+away by hand, :meth:`Items.remove_by_operator`; it keeps its last pose).
 
 >>> from types import SimpleNamespace
 >>> items = Items()
@@ -52,7 +53,8 @@ BOX_COUNT = 12
 REJECT_CENTRE_MM = (-700.0, 800.0, -400.0)
 REJECT_OPENING_MM = (500.0, 300.0)
 
-STATES = ("on_belt", "held", "in_box", "in_reject", "fallen")
+REMOVED_BY_OPERATOR = "removed_by_operator"
+STATES = ("on_belt", "held", "in_box", "in_reject", "fallen", REMOVED_BY_OPERATOR)
 
 
 @dataclass
@@ -146,6 +148,25 @@ class Items:
 
     def held(self) -> list[Item]:
         return [i for i in self._snapshot() if i.state == "held"]
+
+    def remove_by_operator(self, item_id: str) -> str:
+        """Mark ``item_id`` as taken away by the operator; returns its previous state.
+
+        Removing it again changes nothing (a retried request).  Call through
+        :meth:`Plant.remove_item`, which also lets the pads go of a held item.
+
+        >>> from types import SimpleNamespace
+        >>> items = Items(); item = items.load(SimpleNamespace(size_mm=100.0, thickness_mm=5.0))
+        >>> items.remove_by_operator(item.id), item.state, item.history
+        ('on_belt', 'removed_by_operator', ['on_belt', 'removed_by_operator'])
+        >>> items.remove_by_operator(item.id), len(item.history), items.on_belt()
+        ('removed_by_operator', 2, [])
+        """
+        item = self._items[item_id]
+        previous = item.state
+        if previous != REMOVED_BY_OPERATOR:
+            item.set_state(REMOVED_BY_OPERATOR)
+        return previous
 
     def place_dropped(self, item: Item, x_mm: float, y_mm: float) -> str:
         """Decide where a released item lands and set its state; returns the state."""

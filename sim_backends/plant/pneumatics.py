@@ -19,6 +19,9 @@ reads ``pressure_ok`` and ``vacuum_switch[i]``.
 * An item is held while at least one pad sealed on it has its vacuum switch
   on; it follows the pads; when every switch is off it is released and lands
   where it is (box, reject bin, belt or floor: ``Items.place_dropped``).
+* The operator may take the held item away (:meth:`Plant.remove_item`): the
+  pads then seal on nothing, their vacuum decays (``vacuum_decay_tau_s``) and
+  the switches go off within about 25 ms of plant time (70 → 30 kPa).
 
 >>> from sim_backends.plant import Plant
 >>> plant = Plant(); p = plant.add("pneumatics", Pneumatics())
@@ -117,6 +120,8 @@ class Pneumatics:
 
         pads = pad_positions(plant)
         items = getattr(plant, "items", None)
+        if self.held_item is not None and getattr(self.held_item, "state", "held") != "held":
+            self.held_item = None  # taken out of the pads by the operator
         if self.held_item is not None and pads is not None:
             self._follow(self.held_item, pads)
         # One snapshot of the candidate items per step (the plant steps every 1 ms).
@@ -153,6 +158,11 @@ class Pneumatics:
             item, self.held_item = self.held_item, None
             if items is not None:
                 items.place_dropped(item, item.x_mm, item.y_mm)
+
+    def forget(self, item) -> None:
+        """``item`` was taken out of the pads (not released): nothing is held now."""
+        if self.held_item is item:
+            self.held_item = None
 
     def _sealed_item(self, pads, i: int, candidates):
         if pads is None:
