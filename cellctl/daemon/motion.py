@@ -1,0 +1,315 @@
+"""Homing and jogging for the daemon: :class:`DaemonMotion`, the
+:class:`~cellctl.daemon.controller.ManualMotion` of a daemon that hosts the
+whole cell, on the motion layer (:class:`~cellctl.motion.homing.HomingSequencer`,
+:class:`~cellctl.motion.jog.Jogger`) and the servo link.
+
+* One manual motion at a time: a second request while one runs is refused
+  (SupervisorError naming what runs), except the keep-alives of a continuous
+  jog of the same joint.
+* Homing, incremental joint steps and Cartesian steps run in one worker
+  thread; ``done(ok, reason)`` is called once when they end.  Every error of
+  the motion layer (``refused: … beyond its soft limit``, the safe range,
+  following errors, drive faults) reaches ``done(False, str(err))``.
+* A continuous jog runs in the link's cycle (the Jogger's velocity tracker);
+  each :meth:`DaemonMotion.jog_joint` call is a keep-alive, and without one
+  within ``jog.keepalive_timeout_s`` (200 ms on the link's clock) the arm
+  decelerates by itself (the deadman).  The speed in deg/s is converted to
+  the Jogger's fraction of the joint's jog speed and clamped to it
+  (``motion_detail`` in :meth:`DaemonMotion.status` and a log line say so).
+* :meth:`DaemonMotion.abort` (E-stop, Abort) cancels homing (no further group
+  starts) and quick-stops a running step or jog; it never raises.
+* :meth:`DaemonMotion.jog_stop` ends a continuous jog under control; an
+  incremental step (at most 30° / 100 mm at reduced speed) runs to its end.
+
+The drives must be enabled for a step or a jog (Reset enables them, homing
+enables them itself); the link's refusal names the joints that are not.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from typing import Any, Callable
+
+import numpy as np
+
+from cellctl.errors import CellError, MotionError, SupervisorError
+from cellctl.logs import get_logger
+from cellctl.motion.homing import HomingSequencer
+from cellctl.motion.jog import Jogger
+from cellctl.motion.workspace import Workspace
+
+log = get_logger("daemon.motion")
+
+Done = Callable[[bool, str], None]
+
+CARTESIAN_AXES = ("x", "y", "z", "rz")
+FRAMES = ("hand", "world")
+# Real seconds granted to a step beyond its own timeout before close() gives up on the worker.
+JOIN_MARGIN_S = 5.0
+STEP_TIMEOUT_S = 30.0
+JOG_STOP_TIMEOUT_S = 3.0
+
+
+class DaemonMotion:
+    """:class:`~cellctl.daemon.controller.ManualMotion` on a servo link.
+
+    ``link``: a connected :class:`drivers.servo.base.ServoLink`; ``kin``: a
+    :class:`~cellctl.kinematics.ik.Pa10Kinematics` (its ``arm`` gives the
+    joints, limits, homing order and jog settings); ``workspace``: the safe
+    range of 002, by default the arm configuration's own (every Cartesian
+    step and every jog of a fully homed arm is checked against it).
+    """
+
+    def __init__(self, link, kin, workspace: Workspace | None = None) -> None:
+        self.link = link
+        self.kin = kin
+        self.arm = kin.arm
+        self.workspace = workspace if workspace is not None else Workspace(kin)
+        self.homing = HomingSequencer(link, self.arm)
+        self.jogger = Jogger(link, kin, self.workspace, homing=self.homing)
+        self._lock = threading.Lock()
+        self._worker: threading.Thread | None = None
+        self._kind = "idle"  # idle | homing | moving (the worker's motion)
+        self._running = ""  # what the worker runs, in words
+        self._jog_joint: str | None = None
+        self._jog_detail = ""
+        self._error = ""
+        self._aborted = threading.Event()
+        self._joints_deg = {name: 0.0 for name in self.arm.joint_names}
+        self._closed = False
+
+    # ------------------------------------------------------------- requests
+    def home(self, joints: list[str] | None, done: Done) -> None:
+        names = None if joints is None else [self._joint(name) for name in joints]
+        what = f"homing {', '.join(names) if names else 'all joints'}"
+        with self._lock:
+            self._refuse_if_busy(what)
+            self._aborted.clear()
+            # Started here, not in the worker: an abort right after this call finds it active.
+            self.homing.start(names)
+            self._start_worker("homing", what, self._run_homing, done)
+
+    def step_joint(self, joint: str, step_deg: float, done: Done) -> None:
+        name = self._joint(joint)
+        step = _finite(step_deg, "step_deg")
+        what = f"step of {name} by {step:+g} deg"
+        with self._lock:
+            self._refuse_if_busy(what)
+            self._aborted.clear()
+            self._start_worker("moving", what,
+                               lambda: self.jogger.step_joint(name, math.radians(step), timeout_s=STEP_TIMEOUT_S), done)
+
+    def step_cartesian(self, axis: str, step: float, frame: str, done: Done) -> None:
+        if axis not in CARTESIAN_AXES:
+            raise SupervisorError(f"axis {axis!r} is not one of {', '.join(CARTESIAN_AXES)}")
+        if frame not in FRAMES:
+            raise SupervisorError(f"frame {frame!r} is not one of {', '.join(FRAMES)}")
+        amount = _finite(step, "step")
+        translation_mm = np.zeros(3)
+        rotation_rad = np.zeros(3)
+        if axis == "rz":
+            rotation_rad[2] = math.radians(amount)
+            what = f"rotation about {frame} z by {amount:+g} deg"
+        else:
+            translation_mm["xyz".index(axis)] = amount
+            what = f"step along {frame} {axis} by {amount:+g} mm"
+        with self._lock:
+            self._refuse_if_busy(what)
+            self._aborted.clear()
+            self._start_worker("moving", what, lambda: self.jogger.step_cartesian(
+                translation_mm, rotation_rad, frame=frame, timeout_s=STEP_TIMEOUT_S), done)
+
+    def jog_joint(self, joint: str, speed_deg_s: float) -> None:
+        """Start or keep alive a continuous jog of ``joint`` (a new speed applies at once)."""
+        name = self._joint(joint)
+        speed = _finite(speed_deg_s, "speed_deg_s")
+        i = self.arm.joint_index(name)
+        jog_speed_deg_s = math.degrees(self.arm.max_speed_rad_s[i] * self.arm.jog.joint_speed_fraction)
+        fraction = speed / jog_speed_deg_s
+        detail = f"jog {name} at {speed:+g} deg/s"
+        if abs(fraction) > 1.0:
+            fraction = math.copysign(1.0, fraction)
+            detail = (f"jog {name} at {fraction * jog_speed_deg_s:+.3g} deg/s (asked {speed:+g} deg/s, clamped to "
+                      f"the joint's jog speed, {self.arm.jog.joint_speed_fraction:g} of its maximum)")
+        with self._lock:
+            self._reap_jog()
+            if self._jog_joint is not None and self._jog_joint != name:
+                raise SupervisorError(f"cannot jog {name}: the jog of {self._jog_joint} runs; stop it first")
+            if self._jog_joint is None:
+                self._refuse_if_busy(f"jog of {name}")
+            if self._jog_joint is not None and self._jog_stopping():
+                # The deadman or a jog stop is already decelerating the arm: start anew once at rest.
+                self._wait_jog_end()
+            first = self._jog_joint is None
+            if first:
+                self._aborted.clear()
+            self.jogger.jog_joint(name, fraction)
+            self._jog_joint = name
+            if detail != self._jog_detail:
+                (log.warning if "clamped" in detail else log.info)("manual jog", detail=detail)
+            self._jog_detail = detail
+
+    def jog_stop(self) -> None:
+        """Controlled stop of a continuous jog; returns once the arm is at rest (no jog: nothing to do)."""
+        with self._lock:
+            if self._jog_joint is None:
+                return
+            try:
+                self.jogger.stop(JOG_STOP_TIMEOUT_S)
+            except MotionError as err:
+                self._error = str(err)
+                raise
+            finally:
+                self._end_jog()
+
+    def abort(self) -> None:
+        """E-stop / Abort: no further homing group, quick stop of a step or jog. Never raises."""
+        self._aborted.set()
+        try:
+            self.homing.abort()  # quick-stops the drives while homing
+            if self._worker_alive() or self.link.stream_running:
+                self.link.quick_stop()  # ends the stream at once (the drives' quick-stop ramp)
+        except Exception as err:
+            log.error("manual motion abort: quick stop failed", error=f"{type(err).__name__}: {err}")
+
+    # --------------------------------------------------------------- status
+    def status(self) -> dict[str, Any]:
+        with self._lock:
+            self._reap_jog()
+            if self._worker_alive():
+                kind, detail = self._kind, self._running
+            elif self._jog_joint is not None:
+                kind, detail = "jogging", self._jog_detail
+            else:
+                kind, detail = "idle", ""
+            error = self._error
+        states = self.link.states()
+        homed = {name: bool(states[name].homed) if name in states else False for name in self.arm.joint_names}
+        try:
+            positions = self.link.positions_rad()
+        except CellError:
+            pass  # a drive is silent: keep the last reading (the attention list names the drive)
+        else:
+            self._joints_deg = {name: round(math.degrees(float(q)), 4)
+                                for name, q in zip(self.arm.joint_names, positions)}
+        return {"homed": homed, "joints_deg": dict(self._joints_deg), "motion": kind,
+                "motion_detail": detail, "motion_error": error}
+
+    def close(self) -> None:
+        """Stop what runs (a jog under control, homing or a step by abort) and join the worker."""
+        with self._lock:
+            self._closed = True
+            jogging = self._jog_joint is not None
+        if jogging:
+            try:
+                self.jog_stop()
+            except CellError as err:
+                log.error("jog stop at close failed", error=str(err))
+                self.abort()
+        if self._worker_alive():
+            self.abort()
+        worker = self._worker
+        if worker is not None:
+            worker.join(self._join_timeout_s())
+            if worker.is_alive():
+                log.error("manual motion worker still running at close", motion=self._running)
+
+    # ------------------------------------------------------------ internals
+    def _start_worker(self, kind: str, what: str, body: Callable[[], Any], done: Done) -> None:
+        """Called with the lock held, after _refuse_if_busy."""
+        if self._closed:
+            raise SupervisorError(f"{what} refused: the motion layer is closing")
+        self._kind, self._running = kind, what
+        self._worker = threading.Thread(target=self._work, args=(what, body, done),
+                                        name="cellctl-manual-motion", daemon=True)
+        log.info("manual motion started", motion=what)
+        self._worker.start()
+
+    def _work(self, what: str, body: Callable[[], Any], done: Done) -> None:
+        ok, reason = True, ""
+        try:
+            body()
+            if self._aborted.is_set():
+                ok, reason = False, f"{what} stopped by an abort before its end"
+        except (CellError, ValueError) as err:
+            ok, reason = False, str(err)
+        except Exception as err:  # done() must come, whatever broke
+            log.error("manual motion crashed", motion=what, error=repr(err))
+            ok, reason = False, f"internal error in {what}: {type(err).__name__}: {err}"
+        with self._lock:
+            self._error = "" if ok else reason
+            self._kind, self._running = "idle", ""
+        (log.info if ok else log.warning)("manual motion finished", motion=what, ok=ok, reason=reason)
+        try:
+            done(ok, reason)
+        except Exception as err:
+            log.error("manual motion done callback failed", error=repr(err))
+
+    def _run_homing(self) -> None:
+        self.homing.wait(self._homing_timeout_s())
+
+    def _homing_timeout_s(self) -> float:
+        # Enable, then the groups one after the other, each as long as its slowest joint.
+        by_group: dict[int, float] = {}
+        for joint in self.arm.joints:
+            by_group[joint.home_sequence] = max(by_group.get(joint.home_sequence, 0.0), joint.home_timeout_s)
+        return self.homing.enable_timeout_s + sum(by_group.values()) + JOIN_MARGIN_S
+
+    def _join_timeout_s(self) -> float:
+        return max(self._homing_timeout_s(), STEP_TIMEOUT_S) + JOIN_MARGIN_S
+
+    def _worker_alive(self) -> bool:
+        worker = self._worker
+        return worker is not None and worker.is_alive()
+
+    def _refuse_if_busy(self, what: str) -> None:
+        """Called with the lock held."""
+        if self._worker_alive():
+            raise SupervisorError(f"{what} refused: {self._running} is running; wait for it or abort it")
+        if self._jog_joint is not None:
+            raise SupervisorError(f"{what} refused: the jog of {self._jog_joint} runs; stop it first (cellctl jog stop)")
+
+    def _jog_stopping(self) -> bool:
+        jog = self.jogger._jog  # the Jogger's running jog (its deadman sets ``stopping``)
+        return jog is not None and bool(jog.stopping)
+
+    def _wait_jog_end(self) -> None:
+        try:
+            self.jogger.wait(JOG_STOP_TIMEOUT_S)
+        except MotionError as err:
+            self._error = str(err)
+            raise
+        finally:
+            self._end_jog()
+
+    def _reap_jog(self) -> None:
+        """A jog that ended by itself (deadman, safe range, stream error): collect how. Lock held."""
+        if self._jog_joint is None or self.link.stream_running:
+            return
+        try:
+            self.jogger.wait(0.01)
+        except MotionError as err:
+            self._error = str(err)
+        else:
+            reason = self.jogger.stop_reason
+            # The deadman is the normal end of a jog without keep-alives; a safe-range stop is a refusal.
+            self._error = reason if reason.startswith("safe range") else ""
+        self._end_jog()
+
+    def _end_jog(self) -> None:
+        if self._jog_joint is not None:
+            log.info("manual jog ended", joint=self._jog_joint, reason=self.jogger.stop_reason or "stopped")
+        self._jog_joint, self._jog_detail = None, ""
+
+    def _joint(self, name: str) -> str:
+        if name not in self.arm.joint_names:
+            raise SupervisorError(f"unknown joint {name!r}; joints are {', '.join(self.arm.joint_names)}")
+        return name
+
+
+def _finite(value: float, what: str) -> float:
+    number = float(value)
+    if not math.isfinite(number):
+        raise SupervisorError(f"{what} must be a finite number, got {value!r}")
+    return number

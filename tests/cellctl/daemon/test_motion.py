@@ -1,0 +1,186 @@
+"""DaemonMotion against the simulated CiA 402 drives on python-can's virtual
+bus (the motion tests' rig): homing, steps, the soft-limit refusal, the
+continuous jog's deadman, abort during homing, one motion at a time."""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from cellctl.daemon.motion import DaemonMotion
+from cellctl.errors import SupervisorError
+from cellctl.kinematics.config import ArmConfig
+from tests.cellctl.motion.conftest import READY_RAD, close_motion_rig, make_motion_rig, quick_arm_config
+
+# Homing on switches (the drives search at 0.6 rad/s): slow enough to act while it runs.
+SWITCH_HOMING = quick_arm_config(**{
+    name: {"absolute_encoder": False, "home_method": 19, "home_speed_rad_s": 0.6, "home_timeout_s": 3.0}
+    for name in ArmConfig().joint_names})
+SOFT_W1 = quick_arm_config(W1={"min_deg": -160.0, "max_deg": 160.0})  # inside the drive's ±165°
+
+
+class Done:
+    """The ``done(ok, reason)`` callback, recorded."""
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[bool, str]] = []
+        self.event = threading.Event()
+
+    def __call__(self, ok: bool, reason: str) -> None:
+        self.calls.append((ok, reason))
+        self.event.set()
+
+    def wait(self, timeout_s: float = 15.0) -> tuple[bool, str]:
+        assert self.event.wait(timeout_s), f"done() not called within {timeout_s} s"
+        assert len(self.calls) == 1
+        return self.calls[0]
+
+
+@contextlib.contextmanager
+def daemon_motion(arm: ArmConfig | None = None, initial_rad=READY_RAD, *, enable: bool = True):
+    rig = make_motion_rig(arm, initial_rad=initial_rad)
+    motion = None
+    try:
+        rig.link.connect()
+        if enable:
+            rig.link.enable(timeout_s=2.0)
+        motion = DaemonMotion(rig.link, rig.kin, rig.workspace)
+        yield rig, motion
+    finally:
+        if motion is not None:
+            motion.close()
+        close_motion_rig(rig)
+
+
+def _home_all(motion: DaemonMotion) -> None:
+    done = Done()
+    motion.home(None, done)
+    assert done.wait() == (True, "")
+
+
+def test_home_all_marks_every_joint_homed_and_reports_idle():
+    with daemon_motion(enable=False) as (rig, motion):  # homing enables the drives itself
+        before = motion.status()
+        assert before["motion"] == "idle" and not any(before["homed"].values())
+        _home_all(motion)
+        after = motion.status()
+        assert after["homed"] == {name: True for name in rig.arm.joint_names}
+        assert after["motion"] == "idle" and after["motion_error"] == ""
+        assert after["joints_deg"]["S1"] == pytest.approx(math.degrees(READY_RAD[0]), abs=0.05)
+
+
+def test_step_joint_moves_the_joint_by_the_step():
+    with daemon_motion() as (rig, motion):
+        _home_all(motion)
+        before = rig.true_positions()
+        reported_before = motion.status()["joints_deg"]["S1"]
+        done = Done()
+        motion.step_joint("S1", 5.0, done)
+        assert done.wait() == (True, "")
+        moved_deg = np.degrees(rig.true_positions() - before)
+        assert moved_deg[0] == pytest.approx(5.0, abs=0.1)
+        assert np.allclose(moved_deg[1:], 0.0, atol=0.1)
+        assert motion.status()["joints_deg"]["S1"] - reported_before == pytest.approx(5.0, abs=0.1)
+
+
+def test_a_step_beyond_the_soft_limit_is_refused_through_done():
+    with daemon_motion(SOFT_W1, np.radians([160, 30, 0, 70, 0, 159, 0])) as (rig, motion):
+        _home_all(motion)
+        before = rig.true_positions()
+        done = Done()
+        motion.step_joint("W1", 2.0, done)
+        ok, reason = done.wait()
+        assert not ok
+        assert reason.startswith("refused: joint W1 would end at 161.00 deg, beyond its soft limit")
+        assert motion.status()["motion_error"] == reason
+        assert np.allclose(rig.true_positions(), before, atol=1e-6)
+        # The next motion that succeeds clears the error.
+        done = Done()
+        motion.step_joint("W1", -2.0, done)
+        assert done.wait() == (True, "") and motion.status()["motion_error"] == ""
+
+
+def test_cartesian_step_needs_every_joint_homed_then_moves_the_pad():
+    with daemon_motion() as (rig, motion):
+        done = Done()
+        motion.step_cartesian("z", 10.0, "world", done)
+        assert done.wait() == (False, "Cartesian jogging needs every joint homed")
+        _home_all(motion)
+        pad_before = rig.kin.tool_pose(rig.link.positions_rad(), "pad_centre")[:3, 3]
+        done = Done()
+        motion.step_cartesian("z", 10.0, "world", done)
+        assert done.wait() == (True, "")
+        pad_after = rig.kin.tool_pose(rig.link.positions_rad(), "pad_centre")[:3, 3]
+        assert np.allclose(pad_after - pad_before, [0.0, 0.0, 10.0], atol=0.5)
+
+
+def test_continuous_jog_stops_within_the_deadman_when_keep_alives_stop():
+    with daemon_motion() as (rig, motion):
+        _home_all(motion)
+        before = rig.true_positions()
+        jog_speed_deg_s = math.degrees(rig.arm.max_speed_rad_s[6] * rig.arm.jog.joint_speed_fraction)
+        end = time.monotonic() + 0.5
+        while time.monotonic() < end:
+            motion.jog_joint("W2", 2 * jog_speed_deg_s)  # twice the jog speed: clamped
+            time.sleep(0.05)
+        status = motion.status()
+        assert status["motion"] == "jogging" and "clamped" in status["motion_detail"]
+        stopped_keeping_alive = time.monotonic()
+        while motion.status()["motion"] != "idle" and time.monotonic() - stopped_keeping_alive < 3.0:
+            time.sleep(0.01)
+        at_rest_after_s = time.monotonic() - stopped_keeping_alive
+        # The deadman (200 ms) plus a jerk-limited deceleration, not an endless jog.
+        assert rig.arm.jog.keepalive_timeout_s <= at_rest_after_s < 1.5
+        assert "keep-alive" in motion.jogger.stop_reason and motion.status()["motion_error"] == ""
+        moved = rig.true_positions() - before
+        assert moved[6] > 0.05 and np.allclose(moved[:6], 0.0, atol=2e-3)
+        # Clamped: never faster than the joint's jog speed between setpoints.
+        q = np.array(rig.link.setpoints)[:, 6]
+        speed = np.abs(np.diff(q)) / np.maximum(np.diff(rig.link.times_s), 1e-9)
+        assert speed.max() <= math.radians(jog_speed_deg_s) * 1.001
+
+
+def test_abort_during_homing_ends_it_through_done_and_no_further_group_starts():
+    offsets = np.radians([30, 20, -20, 30, -30, 20, 30])  # far from the switches at 0
+    with daemon_motion(SWITCH_HOMING, offsets, enable=False) as (rig, motion):
+        done = Done()
+        motion.home(None, done)
+        assert motion.status()["motion"] == "homing"
+        with pytest.raises(SupervisorError, match="homing all joints is running"):
+            motion.step_joint("S1", 1.0, Done())
+        with pytest.raises(SupervisorError, match="homing all joints is running"):
+            motion.jog_joint("S1", 1.0)
+        rig.wait_for(lambda: rig.true_positions()[1] < offsets[1] - 0.05, what="S2 searching its switch")
+        motion.abort()
+        ok, reason = done.wait(timeout_s=15.0)
+        assert not ok and "abort" in reason
+        homed = motion.status()["homed"]
+        assert not homed["E2"] and not homed["W1"] and not homed["W2"]  # the last group never started
+        assert np.allclose(rig.true_positions()[4:], offsets[4:], atol=1e-3)  # and never moved
+        assert motion.status()["motion"] == "idle" and "abort" in motion.status()["motion_error"]
+        motion.abort()  # nothing to abort: no error
+
+
+def test_a_second_motion_while_a_jog_runs_is_refused_but_its_keep_alives_are_not():
+    with daemon_motion() as (rig, motion):
+        _home_all(motion)
+        motion.jog_joint("S1", -5.0)
+        with pytest.raises(SupervisorError, match="the jog of S1 runs"):
+            motion.step_joint("S2", 1.0, Done())
+        with pytest.raises(SupervisorError, match="the jog of S1 runs"):
+            motion.jog_joint("E1", 5.0)
+        with pytest.raises(SupervisorError, match="the jog of S1 runs"):
+            motion.home(["S1"], Done())
+        motion.jog_joint("S1", -5.0)  # a keep-alive of the same joint
+        assert motion.status()["motion"] == "jogging"
+        motion.jog_stop()
+        assert motion.status()["motion"] == "idle" and not rig.link.stream_running
+        motion.jog_stop()  # nothing to stop: no error
+        done = Done()
+        motion.step_joint("S2", 1.0, done)  # at rest again: accepted
+        assert done.wait() == (True, "")
