@@ -3,10 +3,10 @@
 Three groups, each including the rights of the ones below it:
 
 ============================  ==========================================================
-``cellctl-view``      (VIEW)     status, items, logs, io (read), wait, **E-stop** — stopping
-                                 is always allowed to anyone who may connect
+``cellctl-view``      (VIEW)     status, items, logs, io (read), wait, **E-stop**, **jog stop**
+                                 — stopping is always allowed to anyone who may connect
 ``cellctl-operator``  (OPERATOR) + reset, start, stop, hold, unhold, suspend, unsuspend,
-                                 abort, clear, complete, mode production
+                                 abort, clear, complete, mode production, resolve an item
 ``cellctl-maint``     (MAINT)    + mode maintenance / manual, home, jog, force outputs
 ============================  ==========================================================
 
@@ -18,6 +18,8 @@ groups by the user database (``os.getgrouplist``), looked up per connection so
 that a group change applies to the next connection.
 
 >>> required_level(parse_request(b'{"cmd": "estop"}')).name
+'VIEW'
+>>> required_level(parse_request(b'{"cmd": "jog_stop"}')).name
 'VIEW'
 >>> required_level(parse_request(b'{"cmd": "mode", "mode": "production"}')).name
 'OPERATOR'
@@ -63,6 +65,7 @@ COMMAND_LEVEL: dict[str, Level] = {
     "io": Level.VIEW,
     "wait": Level.VIEW,
     "estop": Level.VIEW,
+    "jog_stop": Level.VIEW,  # ending a jog is stopping: always allowed
     "reset": Level.OPERATOR,
     "start": Level.OPERATOR,
     "stop": Level.OPERATOR,
@@ -73,6 +76,7 @@ COMMAND_LEVEL: dict[str, Level] = {
     "abort": Level.OPERATOR,
     "clear": Level.OPERATOR,
     "complete": Level.OPERATOR,
+    "resolve_item": Level.OPERATOR,
     "home": Level.MAINT,
     "jog_joint": Level.MAINT,
     "jog_cart": Level.MAINT,

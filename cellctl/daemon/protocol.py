@@ -18,6 +18,14 @@ cellctl.daemon.protocol.RequestError: invalid request: jog_joint.step_deg: Input
 Traceback (most recent call last):
 ...
 cellctl.daemon.protocol.RequestError: invalid request: (top level): Input should be an object
+>>> parse_request(b'{"cmd": "jog_stop"}').cmd
+'jog_stop'
+>>> parse_request(b'{"cmd": "resolve_item", "item": "item-0123abcd", "outcome": "placed", "note": "boxed by hand"}').outcome
+'placed'
+>>> parse_request(b'{"cmd": "resolve_item", "item": "item-1", "outcome": "lost", "note": "x"}')
+Traceback (most recent call last):
+...
+cellctl.daemon.protocol.RequestError: invalid request: resolve_item.outcome: Input should be 'placed' or 'rejected' (got 'lost')
 """
 
 from __future__ import annotations
@@ -38,6 +46,9 @@ UNIT_MODES = ("production", "maintenance", "manual")
 
 # Joint and output names: short identifiers, never paths or free text.
 NAME_PATTERN = r"^[A-Za-z][A-Za-z0-9_.-]{0,63}$"
+# Ledger item ids ("item-<16 hex>", cellctl.ledger.store): the ledger allows 128 characters.
+ITEM_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.:-]{0,127}$"
+MAX_NOTE_CHARS = 500
 
 # Jog limits at the API edge; the motion layer applies the real joint limits.
 MAX_JOG_STEP_DEG = 30.0
@@ -126,6 +137,21 @@ class JogCartesianRequest(_Request):
         return self
 
 
+class JogStopRequest(_Request):
+    """Controlled stop of a continuous jog (always allowed)."""
+
+    cmd: Literal["jog_stop"]
+
+
+class ResolveItemRequest(_Request):
+    """The operator's decision for a ledger item that needs attention."""
+
+    cmd: Literal["resolve_item"]
+    item: Annotated[str, Field(pattern=ITEM_PATTERN)]
+    outcome: Literal["placed", "rejected"]
+    note: Annotated[str, Field(min_length=1, max_length=MAX_NOTE_CHARS)]
+
+
 class ForceOutputRequest(_Request):
     cmd: Literal["force_output"]
     name: Annotated[str, Field(pattern=NAME_PATTERN)]
@@ -145,7 +171,9 @@ Request = Annotated[
         HomeRequest,
         JogJointRequest,
         JogCartesianRequest,
+        JogStopRequest,
         ForceOutputRequest,
+        ResolveItemRequest,
     ],
     Field(discriminator="cmd"),
 ]

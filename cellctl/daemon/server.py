@@ -252,8 +252,12 @@ class ControlServer:
             serial = c.jog(joint=request.joint, step_deg=request.step_deg, speed_deg_s=request.speed_deg_s)
         elif cmd == "jog_cart":
             serial = c.jog(axis=request.axis, step=request.step, frame=request.frame)
+        elif cmd == "jog_stop":
+            serial = c.jog(stop=True)
         elif cmd == "force_output":
             serial = c.force_output(request.name, request.on)
+        elif cmd == "resolve_item":
+            serial = c.resolve_item(request.item, request.outcome, request.note)
         else:  # pragma: no cover - the union has no other members
             raise RequestError(f"unknown cmd {cmd!r}")
         return {"serial": serial, "accepted": True}
