@@ -50,7 +50,8 @@ def test_delete_takes_an_item_away_and_truth_keeps_it_with_its_history(cell):
     assert (reply["id"], reply["state"], reply["previous_state"]) == ("taken", "removed_by_operator", "on_belt")
     status, truth = call(url + "/truth")
     states = {entry["id"]: (entry["state"], entry["history"]) for entry in truth["items"]}
-    assert states == {"kept": ("on_belt", ["on_belt"]), "taken": ("removed_by_operator", ["on_belt", "removed_by_operator"])}
+    assert states == {"kept": ("on_belt", ["on_belt"]),
+                      "taken": ("removed_by_operator", ["on_belt", "removed_by_operator"])}
     assert taken.state == "removed_by_operator" and kept.state == "on_belt"
 
 

@@ -120,3 +120,15 @@ def test_sim_serve_hands_the_cells_arm_section_to_the_plant(tmp_path):
 
     with pytest.raises(ConfigError, match="either arm or arm_file"):
         _arm_config({"arm": section, "arm_file": "arm.yaml"}, tmp_path / "cell.yaml")
+
+
+def test_the_plant_of_sim_serve_counts_against_the_configs_workspace(tmp_path):
+    from sim_backends.serve import start_cell
+
+    (tmp_path / "arm.yaml").write_text(
+        "workspace:\n  safe_volume: {name: safe volume, min_mm: [-1100, -600, -400], max_mm: [500, 1200, 1200]}\n"
+        "  keep_out: []\n")
+    (tmp_path / "cell.yaml").write_text("arm_file: arm.yaml\nsim: {items: []}\n")
+    with start_cell(tmp_path / "cell.yaml", services=()) as cell:
+        workspace = cell.plant.arm.workspace.config
+    assert workspace.safe_volume.min_mm == [-1100, -600, -400] and workspace.keep_out == []
