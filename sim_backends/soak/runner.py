@@ -1,0 +1,794 @@
+"""``cellctl sim soak``: the whole simulated cell under a fault campaign.
+
+Processes: ``cellctl sim serve`` (the plant and every simulated device,
+:class:`sim_backends.run.SimProcess`) and ``cellctl daemon`` on a copy of the
+config that points every driver at the simulator (Modbus TCP, SLCAN on a pty,
+the frame server over HTTP), ``--plant-speed K`` as the simulator's K.  This
+process is the world around the cell, in ONE thread (no shared state with
+either process but the sockets and the ledger file, read-only):
+
+* the feeder puts the items on the belt one at a time (as
+  :class:`sim_backends.run.Feeder`: the next when the previous has left the
+  section before the pick station; each slips a little after its model photo;
+  every ``wrong_every``-th item is swapped for another cloth, to be rejected);
+* the fault scheduler injects the plan of :mod:`sim_backends.soak.schedule`
+  one fault at a time at its moment (plant faults over ``POST /faults``;
+  operator Hold/Unhold and Stop over the control socket; SIGKILL of the
+  daemon and its restart) and records what the machine did next;
+* the operator polls ``status`` and, when the machine rests outside Execute
+  with no injected fault still explaining it, reads the ``attention`` list,
+  logs it, and acts: reset button after an abort (the interlock trip
+  latches), the item taken off the pads or the belt (``DELETE /items/<id>``)
+  when the ledger flags it, outputs forced off in Manual mode, Production,
+  Reset, Start.
+* box sets: the plant has 12 boxes and the cell no box-exchange command yet,
+  so every 12 items the operator ships the boxes: a controlled stop of the
+  daemon, the boxed items taken out of the plant, a new daemon on a new
+  ledger file (``ledger-NN.sqlite3``).  Figures are over all box sets.
+
+``report.json`` in the output folder is rewritten every few seconds (nothing
+is lost on Ctrl-C) and holds the summary, every fault with its outcome, the
+operator's log (with what ``status`` said) and every item.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from cellctl.errors import CellError, ConfigError, SupervisorError
+from cellctl.logs import get_logger
+from sim_backends.run import (
+    CLOTHS,
+    ENTRY_Y_MM,
+    FEED_CLEAR_Y_MM,
+    RunOptions,
+    SimProcess,
+    _die_with_parent,
+    _plant_box_index,
+    daemon_config,
+    run_config,
+)
+from sim_backends.soak.accounting import summarize
+from sim_backends.soak.profiles import PLANT_KINDS, Profile, get_profile
+from sim_backends.soak.schedule import PlannedFault, plan_faults
+
+log = get_logger("sim.soak")
+
+BOX_SET = 12  # the plant's rack (sim_backends.plant.items.BOX_COUNT)
+FINAL = ("placed", "rejected", "needs_attention")
+REST_STATES = ("Stopped", "Aborted", "Held", "Suspended", "Idle", "Complete")
+# Which step an item is in when no step is open (cellctl.ledger.lifecycle.STEP_OF_STATE).
+STEP_OF_STATE = {"arrived": "model", "modelled": "index", "at_pick": "recognize", "recognized": "recognize",
+                 "picking": "pick", "held": "place", "placing": "place"}
+
+
+@dataclass
+class SoakOptions:
+    profile: str = "ci"
+    items: int | None = None
+    seed: int = 0
+    speed: float | None = None
+    out: Path | None = None
+    config: Path = Path("config/cell.sim.yaml")
+    timeout_s: float | None = None  # real seconds; default from N and K
+    #: Real seconds the machine may rest outside Execute after a fault before the operator acts.
+    operator_patience_s: float = 4.0
+    slip_mm: float = 15.0
+    slip_deg: float = 8.0
+    #: cycle.arm_speed_fraction of the run's config (as sim run's 0.5: at full speed a
+    #: stalled servo cycle on a loaded machine trips the following error, 0x8611).
+    speed_fraction: float = 0.5
+
+
+# -- the daemon subprocess ---------------------------------------------------------
+
+
+class DaemonProcess:
+    """``cellctl daemon`` on the soak's config; ready when its socket answers ``status``."""
+
+    def __init__(self, config_path: Path, folder: Path, ledger: Path, speed: float, number: int,
+                 timeout_s: float = 120.0) -> None:
+        from cellctl.daemon.client import ControlClient
+
+        self.socket = folder / "control.sock"
+        self.log_path = folder / f"daemon-{number:03d}.log"
+        self._log = open(self.log_path, "wb")
+        env = {k: v for k, v in os.environ.items() if k not in ("NOTIFY_SOCKET", "WATCHDOG_USEC", "WATCHDOG_PID",
+                                                                   "CELLCTL_SOCKET", "CELLCTL_TEST_HOOKS")}
+        env["PYTHONUNBUFFERED"] = "1"
+        command = [sys.executable, "-m", "cellctl", "daemon", "--config", str(config_path),
+                   "--socket", str(self.socket), "--audit", str(folder / "audit.jsonl"),
+                   "--ledger", str(ledger), "--plant-speed", repr(float(speed))]
+        self.process = subprocess.Popen(command, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                        env=env, preexec_fn=_die_with_parent)
+        self.client = ControlClient(self.socket, timeout_s=10.0)
+        try:
+            self._wait_ready(timeout_s)
+        except BaseException:
+            self.kill()
+            raise
+
+    def _wait_ready(self, timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            code = self.process.poll()
+            if code is not None:
+                raise SupervisorError(f"the daemon exited with code {code} during start-up; see {self.log_path}")
+            try:
+                self.status()
+                return
+            except CellError:
+                if time.monotonic() > deadline:
+                    raise SupervisorError(f"the daemon did not answer within {timeout_s:g} s; see {self.log_path}")
+                time.sleep(0.2)
+
+    def alive(self) -> bool:
+        return self.process.poll() is None
+
+    def call(self, request: dict[str, Any], timeout_s: float = 10.0) -> dict[str, Any]:
+        try:
+            return self.client.call(request, timeout_s=timeout_s)
+        except CellError:
+            self.client.close()  # a fresh connection next time
+            raise
+
+    def status(self) -> dict[str, Any]:
+        return self.call({"cmd": "status"})["status"]
+
+    def command(self, name: str, wait_s: float = 0.0, **fields: Any) -> dict[str, Any]:
+        """A command; with ``wait_s`` its completion (``outcome`` done/failed/timeout)."""
+        reply = self.call({"cmd": name, **fields})
+        serial = reply.get("serial")
+        if wait_s and serial:
+            return self.call({"cmd": "wait", "serial": int(serial), "timeout_s": float(wait_s)}, timeout_s=wait_s + 5)
+        return reply
+
+    def kill(self) -> None:
+        """SIGKILL, as a crash would."""
+        self.client.close()
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGKILL)
+        self.process.wait(10.0)
+        self._log.close()
+
+    def terminate(self, timeout_s: float = 30.0) -> int:
+        """SIGTERM: the daemon's controlled stop."""
+        self.client.close()
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGTERM)
+            try:
+                self.process.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait(5.0)
+        self._log.close()
+        return self.process.returncode
+
+
+# -- ledger, read-only ---------------------------------------------------------------
+
+
+def read_ledger(path: Path) -> list[Any]:
+    """The ledger's items (arrival order), read-only; empty while the file is not there yet."""
+    from cellctl.ledger import Ledger
+
+    if not path.exists():
+        return []
+    try:
+        with Ledger.open(path, readonly=True) as ledger:
+            return ledger.items()
+    except CellError:
+        return []  # being created by a starting daemon
+
+
+def current_item(records: list[Any]) -> tuple[str | None, str]:
+    """(item id, cycle step) of the item the cycle works on; (None, "waiting") between items."""
+    for record in reversed(records):
+        state = record.state.value
+        if state not in FINAL:
+            return record.item_id, record.current_step or STEP_OF_STATE.get(state, state)
+    return None, "waiting"
+
+
+# -- the soak ------------------------------------------------------------------------
+
+
+@dataclass
+class Fed:
+    number: int
+    plant_id: str
+    cloth: int
+    shift: int
+    expected: str
+    slipped: bool = False
+
+
+@dataclass
+class ActiveFault:
+    planned: PlannedFault
+    record: dict[str, Any]
+    fired_real: float
+    end_plant_s: float
+    resumed: bool = False  # hold/stop: the operator's planned resume done
+    rest_since: float | None = None
+    execute_since: float | None = None
+
+
+class Soak:
+    def __init__(self, options: SoakOptions, progress: Callable[[str], None] | None = None) -> None:
+        profile = get_profile(options.profile)
+        if options.items is not None:
+            if options.items < 1:
+                raise ConfigError(f"--items must be at least 1, got {options.items}")
+            profile = profile.scaled(options.items)
+        self.profile: Profile = profile
+        self.options = options
+        self.speed = float(options.speed or profile.speed)
+        if not (math.isfinite(self.speed) and self.speed > 0):
+            raise ConfigError(f"--speed must be a positive number, got {options.speed}")
+        self.say = progress or (lambda text: None)
+        self.folder = Path(options.out) if options.out else Path(tempfile.mkdtemp(prefix="cellctl-sim-soak-"))
+        self.plan = plan_faults(profile, options.seed)
+        self.rng = np.random.default_rng([options.seed, 11])
+        self.fed: list[Fed] = []
+        self.faults: list[dict[str, Any]] = []
+        self.operator_log: list[dict[str, Any]] = []
+        self.shift = 0
+        self.shipped: dict[str, int] = {}  # plant id -> plant box index when its box set was shipped
+        self.sim: SimProcess | None = None
+        self.daemon: DaemonProcess | None = None
+        self.daemon_number = 0
+        self.daemon_restarts = 0
+        self.box_changes = 0
+        self.interventions = 0
+        self.active: ActiveFault | None = None
+        self.next_fault = 0
+        self.records: list[Any] = []
+        self.truth: dict[str, Any] = {}
+        self.status: dict[str, Any] | None = None
+        self.error = ""
+        self.started_real = time.monotonic()
+        self.t0_plant = 0.0
+        self.last_final_plant = 0.0
+        self.finals_reported: set[str] = set()
+        self._last_write = 0.0
+        self._pending_feed: dict[str, Any] | None = None
+
+    # -- paths and shortcuts -----------------------------------------------------
+
+    def ledger_path(self, shift: int | None = None) -> Path:
+        return self.folder / f"ledger-{self.shift if shift is None else shift:02d}.sqlite3"
+
+    def plant_s(self) -> float:
+        return float(self.truth.get("plant_time_s", 0.0))
+
+    def shift_items(self, shift: int | None = None) -> list[Fed]:
+        s = self.shift if shift is None else shift
+        return [f for f in self.fed if f.shift == s]
+
+    def finals(self) -> int:
+        done = len(self.finals_reported)
+        return done
+
+    def progress_value(self) -> float:
+        fraction = (self.plant_s() - self.last_final_plant) / self.profile.item_plant_s
+        return self.finals() + min(max(fraction, 0.0), 0.99)
+
+    def tag(self) -> str:
+        return f"[{self.finals():>{len(str(self.profile.items))}}/{self.profile.items}]"
+
+    def state(self) -> str:
+        return (self.status or {}).get("state", "down")
+
+    # -- run -------------------------------------------------------------------
+
+    def run(self) -> dict[str, Any]:
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.say(f"sim soak: profile {self.profile.name}, {self.profile.items} items, {len(self.plan)} faults, "
+                 f"K = {self.speed:g}, seed {self.options.seed}, folder {self.folder}")
+        run_options = RunOptions(config=self.options.config, items=self.profile.items, seed=self.options.seed,
+                                 speed=self.speed)
+        config_path = run_config(run_options, self.folder)
+        self._set_speed_fraction(config_path)
+        from cellctl.config.cell import load_cell_config
+
+        config = load_cell_config(config_path)
+        from sim_backends.plant.items import BOX_COUNT, box_centre_mm
+
+        centres = [box_centre_mm(i) for i in range(BOX_COUNT)]
+        self.box_index = {b.name: _plant_box_index(b, centres) for b in config.cycle.boxes}
+        timeout_s = self.options.timeout_s or (600.0 + self.profile.items * 120.0 / min(self.speed, 4.0))
+        deadline = time.monotonic() + timeout_s
+        try:
+            self.sim = SimProcess(config_path, self.speed, self.folder / "sim-serve.log")
+            self.daemon_config = daemon_config(config_path, self.sim.urls, self.folder)
+            self.truth = self.sim.truth()
+            self.t0_plant = self.last_final_plant = self.plant_s()
+            self.start_daemon()
+            self.operator_start("start-up")
+            while True:
+                self.tick()
+                if self.finished():
+                    break
+                if time.monotonic() > deadline:
+                    self.error = (f"soak timed out after {timeout_s:.0f} s real with {self.finals()} of "
+                                  f"{self.profile.items} items through")
+                    break
+                time.sleep(0.25)
+        except KeyboardInterrupt:
+            self.error = "interrupted (Ctrl-C)"
+            raise
+        except (CellError, OSError) as err:
+            self.error = f"{type(err).__name__}: {err}"
+            log.error("soak_failed", error=self.error)
+        finally:
+            try:
+                self.shutdown()
+            finally:
+                report = self.write_report()
+        return report
+
+    def _set_speed_fraction(self, config_path: Path) -> None:
+        import yaml
+
+        from cellctl.config.loader import load_yaml
+
+        data = load_yaml(config_path)
+        data["cycle"] = {**(data.get("cycle") or {}), "arm_speed_fraction": self.options.speed_fraction}
+        config_path.write_text(yaml.safe_dump(data, sort_keys=False))
+
+    def shutdown(self) -> None:
+        if self.daemon is not None:
+            self.daemon.terminate()
+            self.daemon = None
+        if self.sim is not None:
+            try:
+                self.truth = self.sim.truth()
+                self.records = read_ledger(self.ledger_path())
+            except (OSError, ValueError):
+                pass
+            self.sim.close()
+            self.sim = None
+
+    def start_daemon(self) -> None:
+        self.daemon_number += 1
+        self.daemon = DaemonProcess(self.daemon_config, self.folder, self.ledger_path(), self.speed,
+                                    self.daemon_number)
+        self.poll_status()
+
+    def poll_status(self) -> None:
+        try:
+            self.status = self.daemon.status() if self.daemon is not None and self.daemon.alive() else None
+        except CellError:
+            self.status = None
+
+    # -- one period -------------------------------------------------------------
+
+    def tick(self) -> None:
+        self.truth = self.sim.truth()
+        self.records = read_ledger(self.ledger_path())
+        self.poll_status()
+        self.note_finals()
+        self.feed()
+        self.faults_step()
+        self.operator_step()
+        self.box_change_step()
+        if time.monotonic() - self._last_write > 5.0:
+            self.write_report()
+
+    def note_finals(self) -> None:
+        fed = self.shift_items()
+        for index, record in enumerate(self.records):
+            state = record.state.value
+            if state not in FINAL or record.item_id in self.finals_reported or index >= len(fed):
+                continue
+            self.finals_reported.add(record.item_id)
+            self.last_final_plant = self.plant_s()
+            where = record.box if state == "placed" else (record.reject_reason or record.attention_reason or "")
+            self.say(f"{self.tag()} {fed[index].plant_id} {state} {where} | faults {len(self.faults)} | "
+                     f"state {self.state()}")
+
+    def finished(self) -> bool:
+        if len(self.fed) < self.profile.items or self.active is not None:
+            return False
+        if self.finals() < self.profile.items:
+            return False
+        busy = [i for i in self.truth.get("items", []) if i["state"] == "held"]
+        return not busy and self.state() in ("Execute", "Idle", "Stopped")
+
+    # -- feeding ------------------------------------------------------------------
+
+    def feed(self) -> None:
+        truth_items = {i["id"]: i for i in self.truth.get("items", [])}
+        if self._pending_feed is not None and self._pending_feed["id"] in truth_items:
+            self._pending_feed = None  # the server took it although its reply was lost
+        on_belt = [i for i in truth_items.values() if i["state"] == "on_belt"]
+        in_shift = len(self.shift_items())
+        if (self._pending_feed is None and len(self.fed) < self.profile.items and in_shift < BOX_SET
+                and self.state() == "Execute" and not any(i["y_mm"] < FEED_CLEAR_Y_MM for i in on_belt)):
+            number = len(self.fed) + 1
+            cloth = (number - 1) % CLOTHS
+            wrong = bool(self.profile.wrong_every) and number % self.profile.wrong_every == 0
+            spec = {"cloth": cloth, "id": f"soak-{number:03d}-cloth{cloth + 1:02d}",
+                    "x_mm": -700.0 + float(self.rng.uniform(-20, 20)), "y_mm": ENTRY_Y_MM,
+                    "theta_deg": float(self.rng.uniform(-15, 15))}
+            self._pending_feed = spec
+            self.fed.append(Fed(number, spec["id"], cloth, self.shift, "reject" if wrong else "box"))
+            self.sim.post("/items", spec)
+            self._pending_feed = None
+        # Slip (and the wrong-item swap) once the item's model photo is taken (as sim run's feeder).
+        fed = self.shift_items()
+        for index, record in enumerate(self.records):
+            if index >= len(fed) or fed[index].slipped or record.state.value == "arrived":
+                continue
+            item = fed[index]
+            item.slipped = True
+            plant = truth_items.get(item.plant_id)
+            if plant is None or plant["state"] != "on_belt" or record.state.value in FINAL:
+                continue
+            change: dict[str, Any] = {
+                "x_mm": plant["x_mm"] + float(self.rng.uniform(-1, 1)) * self.options.slip_mm,
+                "theta_deg": plant["theta_deg"] + float(self.rng.uniform(-1, 1)) * self.options.slip_deg}
+            if item.expected == "reject":
+                change["cloth"] = (item.cloth + CLOTHS // 2) % CLOTHS
+            try:
+                self.sim.post(f"/items/{item.plant_id}", change)
+            except OSError as err:  # 400: it left the belt meanwhile
+                log.info("slip_refused", item=item.plant_id, error=str(err))
+
+    # -- faults ---------------------------------------------------------------------
+
+    def faults_step(self) -> None:
+        if self.active is not None:
+            self.observe_fault()
+            return
+        if self.next_fault >= len(self.plan) or self.state() != "Execute":
+            return
+        planned = self.plan[self.next_fault]
+        progress = self.progress_value()
+        if progress < planned.at_progress:
+            return
+        item_id, step = current_item(self.records)
+        if planned.kind == "vacuum_leak" and step != "place" and progress < planned.at_progress + 1.5:
+            return  # "a vacuum leak while carrying": wait for the next carry
+        self.next_fault += 1
+        self.fire(planned, item_id, step)
+
+    def fire(self, planned: PlannedFault, item_id: str | None, step: str) -> None:
+        record = {**planned.as_dict(), "fired_plant_s": round(self.plant_s() - self.t0_plant, 2),
+                  "fired_real_s": round(time.monotonic() - self.started_real, 1), "item": item_id, "step": step,
+                  "plant_item": self.plant_id_of(item_id), "state_before": self.state(),
+                  "state_path": [self.state()], "outcome": None, "operator": []}
+        kind = planned.kind
+        if kind in PLANT_KINDS:
+            self.sim.post("/faults", {"kind": kind, "duration_s": planned.duration_s, **planned.params})
+        elif kind == "hold":
+            self.safe_command("hold")
+        elif kind == "stop":
+            self.safe_command("stop")
+        elif kind == "daemon_kill":
+            self.daemon.kill()
+            record["state_path"].append("killed")
+        self.faults.append(record)
+        self.active = ActiveFault(planned, record, time.monotonic(), self.plant_s() + planned.duration_s)
+        params = ", ".join(f"{k}={v}" for k, v in planned.params.items())
+        self.say(f"{self.tag()} fault {planned.index + 1} {kind} ({params + ', ' if params else ''}"
+                 f"{planned.duration_s:g} s) at step {step} of {record['plant_item'] or '-'} | state {self.state()}")
+        if kind == "daemon_kill":
+            self.restart_daemon()
+
+    def restart_daemon(self) -> None:
+        """As systemd's Restart=always would: at once, same ledger."""
+        self.start_daemon()
+        self.daemon_restarts += 1
+        if self.active is not None:
+            self.active.record["state_path"].append(self.state())
+
+    def plant_id_of(self, item_id: str | None) -> str | None:
+        if item_id is None:
+            return None
+        fed = self.shift_items()
+        for index, record in enumerate(self.records):
+            if record.item_id == item_id and index < len(fed):
+                return fed[index].plant_id
+        return None
+
+    def observe_fault(self) -> None:
+        active = self.active
+        record = active.record
+        state = self.state()
+        if record["state_path"][-1] != state:
+            record["state_path"].append(state)
+        now = time.monotonic()
+        if self.plant_s() < active.end_plant_s:
+            return  # still active
+        kind = active.planned.kind
+        if kind in ("hold", "stop") and not active.resumed:
+            active.resumed = True
+            if kind == "hold":
+                self.operator_unhold()
+            else:
+                self.operator_start(f"planned restart after the operator's Stop (fault {active.planned.index + 1})",
+                                    planned=True)
+            return
+        if state == "Execute":
+            active.execute_since = active.execute_since or now
+            if now - active.execute_since >= 1.0:
+                left = any(s not in ("Execute",) for s in record["state_path"])
+                if record["outcome"] is None:
+                    record["outcome"] = ("planned" if kind in ("hold", "stop") else
+                                         "recovered" if left else "absorbed")
+                self.finish_fault()
+            return
+        active.execute_since = None
+        if state in REST_STATES:
+            active.rest_since = active.rest_since or now
+        patience = self.options.operator_patience_s + (3.0 if state == "Suspended" else 0.0)
+        if active.rest_since is not None and now - active.rest_since >= patience:
+            self.intervene(f"after fault {active.planned.index + 1} ({kind})")
+
+    def finish_fault(self) -> None:
+        record = self.active.record
+        self.say(f"{self.tag()} fault {record['index'] + 1} {record['kind']} → {record['outcome']} "
+                 f"({' → '.join(record['state_path'])})")
+        self.active = None
+
+    # -- the operator -----------------------------------------------------------------
+
+    def operator_step(self) -> None:
+        """No injected fault explains a machine resting outside Execute: act."""
+        if self.active is not None or self.daemon is None:
+            return
+        if self.finals() >= self.profile.items and len(self.fed) >= self.profile.items:
+            return
+        state = self.state()
+        if state == "down":
+            self.restart_daemon()
+            self.intervene("the daemon was not running")
+            return
+        if state in REST_STATES:
+            since = getattr(self, "_rest_since", None) or time.monotonic()
+            self._rest_since = since
+            if time.monotonic() - since >= self.options.operator_patience_s + 3.0:
+                self._rest_since = None
+                self.intervene(f"machine {state} with no fault injected")
+        else:
+            self._rest_since = None
+
+    def safe_command(self, command_name: str, wait_s: float = 0.0, **fields: Any) -> dict[str, Any] | None:
+        try:
+            return self.daemon.command(command_name, wait_s, **fields)
+        except CellError as err:
+            return {"ok": False, "error": str(err)}
+
+    def operator_unhold(self) -> None:
+        for _ in range(20):
+            reply = self.safe_command("unhold", 10.0)
+            if reply and reply.get("outcome") == "done":
+                return
+            self.poll_status()
+            if self.state() != "Held":
+                return
+            time.sleep(0.5)
+
+    def intervene(self, why: str) -> None:
+        """The operator reads ``status``, logs what it said, and brings the cell back to Execute."""
+        self.interventions += 1
+        self.poll_status()
+        entry = {"plant_s": round(self.plant_s() - self.t0_plant, 2), "why": why, "state": self.state(),
+                 "attention": list((self.status or {}).get("attention") or []), "actions": []}
+        if self.active is not None:
+            self.active.record["outcome"] = "operator"
+            self.active.record["operator"].append(len(self.operator_log))
+        self.operator_log.append(entry)
+        said = "; ".join(f"{a.get('what')} → {a.get('do')}" for a in entry["attention"]) or "(attention list empty)"
+        self.say(f"{self.tag()} operator ({why}): status {entry['state']}: {said}")
+        try:
+            self.operator_start(why, entry=entry)
+        except CellError as err:
+            entry["actions"].append(f"failed: {err}")
+            self.say(f"{self.tag()} operator could not restart the cell: {err}")
+        if self.active is not None:
+            self.poll_status()
+            self.active.record["state_path"].append(self.state())
+            self.finish_fault()
+
+    def operator_start(self, why: str, entry: dict[str, Any] | None = None, planned: bool = False) -> None:
+        """From any rest state to Execute: the reset button after an abort, items
+        the ledger flags taken away, valves off, Production, Reset, Start."""
+        actions = entry["actions"] if entry is not None else []
+        if planned:
+            self.operator_log.append({"plant_s": round(self.plant_s() - self.t0_plant, 2), "why": why,
+                                      "state": self.state(), "attention": [], "actions": actions, "planned": True})
+        self.sim.delete("/faults")  # nothing injected may linger into the restart
+        deadline = time.monotonic() + 120.0
+        while time.monotonic() < deadline:
+            self.poll_status()
+            state = self.state()
+            if state == "down":
+                self.restart_daemon()
+                actions.append("restarted the daemon")
+                continue
+            if state == "Execute":
+                return
+            if state not in REST_STATES:
+                time.sleep(0.3)  # acting state: let it complete
+                continue
+            if state == "Aborted":
+                # The interlock trip latches: a rising edge of the reset button issues Clear.
+                self.sim.post("/safety", {"estop_healthy": True, "door_closed": True})
+                self.sim.post("/safety", {"reset_button": True})
+                time.sleep(0.3)
+                self.sim.post("/safety", {"reset_button": False})
+                actions.append("reset button")
+                if self.wait_state(("Stopped",), 5.0) != "Stopped":
+                    self.safe_command("clear", 10.0)
+                    actions.append("clear")
+                continue
+            if state == "Held":
+                self.safe_command("unhold", 10.0)
+                actions.append("unhold")
+                continue
+            if state == "Suspended":
+                reply = self.safe_command("unsuspend", 10.0)
+                actions.append("unsuspend")
+                if not reply or reply.get("ok") is False:
+                    self.safe_command("stop", 10.0)
+                    actions.append("stop")
+                continue
+            if state in ("Stopped", "Complete"):
+                self.take_flagged_items(actions)
+                self.safe_command("mode", 0.0, mode="production")
+                reply = self.safe_command("reset", 20.0)
+                actions.append("reset")
+                if not reply or reply.get("outcome") != "done":
+                    actions.append(f"reset: {(reply or {}).get('error') or (reply or {}).get('reason')}")
+                    time.sleep(1.0)
+                continue
+            if state == "Idle":
+                for _ in range(40):  # Start is refused while the air pressure is not yet stable
+                    reply = self.safe_command("start", 20.0)
+                    if reply and reply.get("outcome") == "done":
+                        break
+                    self.poll_status()
+                    if self.state() != "Idle":
+                        break
+                    time.sleep(0.5)
+                actions.append("start")
+                continue
+        raise SupervisorError(f"the cell did not return to Execute within 120 s ({why}); state {self.state()}")
+
+    def wait_state(self, states: tuple[str, ...], timeout_s: float) -> str:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            self.poll_status()
+            if self.state() in states:
+                break
+            time.sleep(0.2)
+        return self.state()
+
+    def take_flagged_items(self, actions: list[str]) -> None:
+        """Items in the pads, and items the ledger flags that still lie on the belt,
+        are taken away by hand (``DELETE /items/<id>``); the valves are forced off."""
+        self.truth = self.sim.truth()
+        self.records = read_ledger(self.ledger_path())
+        plant = {i["id"]: i for i in self.truth.get("items", [])}
+        fed = self.shift_items()
+        flagged = {fed[i].plant_id for i, r in enumerate(self.records)
+                   if i < len(fed) and r.state.value == "needs_attention"}
+        held = [i["id"] for i in plant.values() if i["state"] == "held"]
+        for plant_id in held + sorted(p for p in flagged if plant.get(p, {}).get("state") == "on_belt"):
+            self.sim.delete(f"/items/{plant_id}")
+            actions.append(f"took {plant_id} ({plant[plant_id]['state']}) away")
+        if held:
+            self.safe_command("mode", 0.0, mode="maintenance")
+            for pad in (1, 2, 3, 4):
+                self.safe_command("force_output", 0.0, name=f"valve_{pad}", on=False)
+            self.safe_command("mode", 0.0, mode="production")
+            actions.append("valves off (Maintenance mode)")
+
+    # -- box sets ----------------------------------------------------------------------
+
+    def box_change_step(self) -> None:
+        fed = self.shift_items()
+        if len(fed) < BOX_SET or len(self.fed) >= self.profile.items or self.active is not None:
+            return
+        if sum(1 for r in self.records if r.state.value in FINAL) < len(fed):
+            return
+        plant = {i["id"]: i for i in self.truth.get("items", [])}
+        if any(plant.get(f.plant_id, {}).get("state") == "held" for f in fed):
+            return
+        self.say(f"{self.tag()} box change: boxes of box set {self.shift + 1} shipped, new ledger")
+        self.daemon.terminate()
+        self.daemon = None
+        self.truth = self.sim.truth()
+        self.snapshot_shift()
+        for item in self.truth.get("items", []):
+            if item["state"] == "in_box":
+                self.shipped[item["id"]] = item["box"]
+                self.sim.delete(f"/items/{item['id']}")
+        self.box_changes += 1
+        self.shift += 1
+        self.start_daemon()
+        self.operator_start("box change", planned=True)
+
+    def snapshot_shift(self) -> None:
+        """The items of the finished box set, as they are now (ledger and plant)."""
+        self.shift_records = getattr(self, "shift_records", {})
+        self.shift_records[self.shift] = read_ledger(self.ledger_path())
+
+    # -- the report ----------------------------------------------------------------------
+
+    def item_reports(self) -> tuple[list[dict[str, Any]], int]:
+        shift_records = dict(getattr(self, "shift_records", {}))
+        shift_records[self.shift] = self.records
+        plant = {i["id"]: i for i in self.truth.get("items", [])}
+        items, extra = [], 0
+        for shift in range(self.shift + 1):
+            records = shift_records.get(shift, [])
+            fed = self.shift_items(shift)
+            extra += max(0, len(records) - len(fed))
+            for index, item in enumerate(fed):
+                record = records[index] if index < len(records) else None
+                truth = plant.get(item.plant_id, {})
+                state, box = truth.get("state", "missing"), truth.get("box")
+                if item.plant_id in self.shipped:
+                    state, box = "in_box", self.shipped[item.plant_id]
+                items.append({
+                    "number": item.number, "plant_id": item.plant_id, "cloth": item.cloth, "shift": shift,
+                    "expected": item.expected, "ledger_id": record.item_id if record else None,
+                    "ledger_state": record.state.value if record else None,
+                    "ledger_box": record.box if record else None,
+                    "box_index": self.box_index.get(record.box) if record and record.box else None,
+                    "reject_reason": record.reject_reason if record else None,
+                    "attention_step": record.attention_step if record else None,
+                    "attention_reason": record.attention_reason if record else None,
+                    "plant_state": state, "plant_box": box, "plant_history": truth.get("history", []),
+                })
+        return items, extra
+
+    def write_report(self) -> dict[str, Any]:
+        from sim_backends.soak.accounting import classify
+
+        items, extra = self.item_reports()
+        outcome_of = {i["ledger_id"]: classify(i)[0] for i in items if i["ledger_id"]}
+        for fault in self.faults:
+            fault["item_outcome"] = outcome_of.get(fault.get("item")) if fault.get("item") else None
+        truth_safety = self.truth.get("safety") or {
+            "motion_while_estop_open": self.truth.get("motion_while_estop_open", 0)}
+        run = {
+            "profile": self.profile.name, "seed": self.options.seed, "speed": self.speed,
+            "items_planned": self.profile.items, "faults_planned": len(self.plan),
+            "operator_interventions": self.interventions, "daemon_restarts": self.daemon_restarts,
+            "box_changes": self.box_changes,
+            "plant_time_s": round(self.plant_s() - self.t0_plant, 1),
+            "real_time_s": round(time.monotonic() - self.started_real, 1),
+            "folder": str(self.folder), "error": self.error,
+        }
+        summary = summarize(items, self.faults, extra_records=extra, safety=truth_safety, run=run)
+        report = {"summary": summary, "faults": self.faults, "operator": self.operator_log,
+                  "safety_events": list(truth_safety.get("events", []))[-20:], "items": items,
+                  "plan": [f.as_dict() for f in self.plan]}
+        path = self.folder / "report.json"
+        temporary = path.with_suffix(".json.tmp")
+        temporary.write_text(json.dumps(report, indent=1, default=str))
+        temporary.replace(path)
+        self._last_write = time.monotonic()
+        return report
+
+
+def run_soak(options: SoakOptions, progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Run the soak; returns the report (``report["summary"]`` is the JSON summary)."""
+    return Soak(options, progress).run()
