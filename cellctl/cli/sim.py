@@ -20,6 +20,9 @@ from drivers.registry import load_object
 SERVE_TARGET = "sim_backends.serve:serve"
 RUN_TARGET = "sim_backends.run:run_simulation"
 RUN_OPTIONS = "sim_backends.run:RunOptions"
+SOAK_TARGET = "sim_backends.soak:run_soak"
+SOAK_OPTIONS = "sim_backends.soak:SoakOptions"
+SOAK_PROFILE = "sim_backends.soak:get_profile"
 
 sim_app = typer.Typer(help="Run the simulated cell.", no_args_is_help=True)
 
@@ -117,6 +120,55 @@ def run(
     if json_out:
         emit_json(summary)
     raise typer.Exit(0 if summary["all_where_they_belong"] else 1)
+
+
+@sim_app.command("soak")
+def soak(
+    items: int = typer.Option(None, "--items", "-n", help="How many items (default: the profile's); faults scale with them."),
+    faults: str = typer.Option("ci", "--faults", help="Fault profile: ci (a few minutes) or full (500 items, >= 200 faults)."),
+    seed: int = typer.Option(0, "--seed", help="Fault plan, feeding and scene seed."),
+    speed: float = typer.Option(None, "--speed", help="Plant clock K times real time (default: the profile's)."),
+    config: Path = typer.Option(Path("config/cell.sim.yaml"), "--config", "-c", help="The simulated cell's configuration."),
+    out: Path = typer.Option(None, "--out", help="Folder for report.json, ledgers and logs (default: a new temporary folder)."),
+    json_out: bool = typer.Option(False, "--json", help="Last line of stdout: one JSON object with the soak's figures."),
+) -> None:
+    """The whole simulated cell (simulator and daemon in their own processes) for N items under random faults.
+
+    Progress on stderr; report.json in --out is rewritten as the soak goes.  Exit code 0 when nothing was
+    lost or duplicated, no safety violation happened and every item is accounted for; 1 otherwise.
+    """
+    from cellctl.cli.common import console, emit_json, err_console
+
+    if items is not None and items < 1:
+        raise typer.BadParameter(f"--items: must be at least 1, got {items}")
+    if speed is not None and not (math.isfinite(speed) and 0 < speed <= 20):
+        raise typer.BadParameter(f"--speed: must be in (0, 20], got {speed}")
+    try:
+        load_object(SOAK_PROFILE)(faults)
+    except ConfigError as err:
+        raise typer.BadParameter(str(err)) from None
+    if not config.is_file():
+        raise ConfigError(f"{config}: file not found")
+    options = load_object(SOAK_OPTIONS)(profile=faults, items=items, seed=seed, speed=speed, out=out, config=config)
+    report = load_object(SOAK_TARGET)(options, progress=lambda text: err_console.print(text, markup=False, highlight=False))
+    summary = report["summary"]
+    from rich.table import Table
+
+    table = Table(title=f"sim soak: profile {faults}, {summary['items']} items, K = {summary['speed']:g}")
+    table.add_column("figure")
+    table.add_column("value", justify="right")
+    for key in ("items", "placed_correctly", "rejected", "flagged_for_attention", "lost", "duplicated",
+                "faults_total", "recovered_automatically", "needed_operator_reset", "operator_planned",
+                "daemon_kills", "box_changes", "safety_violations", "real_time_s", "plant_time_s"):
+        table.add_row(key, str(summary.get(key)))
+    console.print(table)
+    console.print("faults injected: " + ", ".join(f"{k} {v}" for k, v in summary["faults_injected"].items()))
+    console.print(f"report: {summary['folder']}/report.json")
+    if not summary["ok"]:
+        console.print("[red]soak failed: " + "; ".join(summary["failures"][:5]) + "[/red]")
+    if json_out:
+        emit_json(summary)
+    raise typer.Exit(0 if summary["ok"] else 1)
 
 
 def register(app: typer.Typer) -> None:
