@@ -54,9 +54,10 @@ DH_A_MM = np.zeros(7)
 DH_ALPHA_RAD = np.radians([-90.0, 90.0, -90.0, 90.0, -90.0, 90.0, 0.0])
 PAD_CENTRE_MM = 180.0  # along flange z
 PAD_HALF_SIDE_MM = 40.0  # pads at the corners of an 80 mm square
-# One FK of the target vector plus the box tests costs ~0.15 ms: 50 checks per
-# plant second keep it below 1 % of a core at 1x, and a trajectory into a
-# keep-out box stays there far longer than 20 ms.
+# One FK of the target vector plus the box tests costs ~0.05 ms (two arm
+# steps): 50 checks per plant second add under 20 % to the arm's stepping
+# while it moves (none while it stands), and a trajectory into a keep-out box
+# stays there far longer than 20 ms.
 SAFE_VOLUME_CHECK_PERIOD_S = 0.02
 
 
@@ -166,6 +167,11 @@ class Arm:
         )
         self.encoder_zero_rad = self._power_up_zero.copy()
         self.workspace = _workspace(arm_config)
+        volume = self.workspace.config
+        self._safe_min_mm = np.array(volume.safe_volume.min_mm, dtype=float)
+        self._safe_max_mm = np.array(volume.safe_volume.max_mm, dtype=float)
+        self._keep_out_min_mm = np.array([b.min_mm for b in volume.keep_out], dtype=float).reshape(-1, 3)
+        self._keep_out_max_mm = np.array([b.max_mm for b in volume.keep_out], dtype=float).reshape(-1, 3)
         self.outside_safe_volume = False  # the result of the last check
         self.safe_volume_checks = 0
         self._target_changed = False
@@ -223,11 +229,23 @@ class Arm:
         self._target_changed = False
         self._last_check_s = plant.time_s
         self.safe_volume_checks += 1
-        problems = self.workspace.violations(self.target_rad)
-        if problems and not self.outside_safe_volume:
+        outside = self._outside_safe_volume(self.target_rad)
+        if outside and not self.outside_safe_volume:
+            problems = self.workspace.violations(self.target_rad)  # the readable text, only now
             plant.safety_counters.position_outside_safe_volume += 1
-            plant.safety_counters.record(f"t={plant.time_s:.3f}s: commanded {problems[0]}")
-        self.outside_safe_volume = bool(problems)
+            plant.safety_counters.record(f"t={plant.time_s:.3f}s: commanded {problems[0] if problems else 'position'}")
+        self.outside_safe_volume = outside
+
+    def _outside_safe_volume(self, q_rad) -> bool:
+        """Workspace.violations(q) != [] in one vectorised test (a tenth of its cost):
+        a watched point outside the safe box, or strictly inside a keep-out box."""
+        points = np.stack([p[0] for p in self.workspace.kin.points_batch(q_rad).values()])  # (points, 3)
+        if np.any(points < self._safe_min_mm) or np.any(points > self._safe_max_mm):
+            return True
+        if not len(self._keep_out_min_mm):
+            return False
+        inside = (points[:, None, :] > self._keep_out_min_mm) & (points[:, None, :] < self._keep_out_max_mm)
+        return bool(inside.all(axis=2).any())
 
     def step(self, dt_s: float, plant) -> None:
         self.check_safe_volume(plant)

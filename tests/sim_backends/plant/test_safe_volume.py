@@ -132,3 +132,16 @@ def test_the_plant_of_sim_serve_counts_against_the_configs_workspace(tmp_path):
     with start_cell(tmp_path / "cell.yaml", services=()) as cell:
         workspace = cell.plant.arm.workspace.config
     assert workspace.safe_volume.min_mm == [-1100, -600, -400] and workspace.keep_out == []
+
+
+def test_the_quick_test_agrees_with_the_workspace_check_on_random_configurations():
+    _, arm = _plant()
+    kinematics = arm.workspace.kin
+    rng = np.random.default_rng(7)
+    outcomes = []
+    for _ in range(400):
+        q = rng.uniform(kinematics.lower, kinematics.upper)
+        quick, full = arm._outside_safe_volume(q), bool(arm.workspace.violations(q))
+        assert quick == full, np.degrees(q).round(1)
+        outcomes.append(full)
+    assert 0 < sum(outcomes) < len(outcomes)  # both kinds were met
