@@ -1,9 +1,10 @@
 """Operator commands that talk to the running daemon over its control socket.
 
-``cellctl status [--watch] [--json]``, the PackML commands (``start``,
+``cellctl status [--watch] [--json]`` (the state, what needs the operator's
+attention, the cycle's count and last error), the PackML commands (``start``,
 ``stop``, ``hold``, ``unhold``, ``suspend``, ``unsuspend``, ``reset``,
-``abort``, ``clear``), ``mode``, ``home``, ``jog joint|cart``, ``estop``,
-``io [--force NAME=0|1]`` and ``logs``.  Each takes ``--socket PATH``
+``abort``, ``clear``), ``mode``, ``home``, ``jog joint|cart|stop``, ``estop``,
+``io [--force NAME=0|1]``, ``resolve ITEM`` and ``logs``.  Each takes ``--socket PATH``
 (default ``$CELLCTL_SOCKET`` or ``/run/cellctl/control.sock``).
 
 A command that changes the machine prints its serial and, unless
@@ -21,8 +22,11 @@ from typing import Any
 import typer
 from rich.table import Table
 
+from rich.markup import escape
+
 from cellctl.cli.common import console, emit_json, err_console
 from cellctl.daemon.client import CommandFailedError, ControlClient, socket_path
+from cellctl.daemon.protocol import ITEM_PATTERN, MAX_NOTE_CHARS
 from cellctl.errors import InputError
 
 SOCKET_HELP = "Control socket [env CELLCTL_SOCKET; default /run/cellctl/control.sock]."
@@ -73,7 +77,28 @@ def _status_table(status: dict[str, Any]) -> Table:
     homed = status.get("homed") or {}
     if homed:
         table.add_row("homed", ", ".join(j for j, h in homed.items() if h) or "none")
+    if status.get("motion") and status["motion"] != "idle":
+        table.add_row("motion", f"{status['motion']}: {status.get('motion_detail', '')}".rstrip(": "))
+    cycle = status.get("cycle")
+    if cycle:
+        table.add_row("items done", str(cycle.get("items_done", 0)))
+        table.add_row("last cycle error", cycle.get("last_error") or "none")
     return table
+
+
+def _print_status(status: dict[str, Any]) -> None:
+    """The state table, then what needs the operator (each finding's what, and under it what to do)."""
+    console.print(_status_table(status))
+    findings = status.get("attention")
+    if findings is None:
+        return
+    console.print()
+    if not findings:
+        console.print("Nothing needs your attention.")
+        return
+    for finding in findings:
+        console.print(f"[bold yellow]{escape(str(finding.get('what', '')))}[/]")
+        console.print(f"  {escape(str(finding.get('do', '')))}")
 
 
 def status(
@@ -82,7 +107,7 @@ def status(
     json_out: bool = JsonOption,
     socket: str = SocketOption,
 ) -> None:
-    """Show the PackML state, unit mode and valid commands."""
+    """Show the PackML state, unit mode, valid commands and what needs your attention."""
     with ControlClient(socket_path(socket)) as client:
         while True:
             snapshot = client.call({"cmd": "status"})["status"]
@@ -91,7 +116,7 @@ def status(
             else:
                 if watch:
                     console.clear()
-                console.print(_status_table(snapshot))
+                _print_status(snapshot)
             if not watch:
                 return
             time.sleep(interval_s)
@@ -150,23 +175,92 @@ def _number(text: str, name: str) -> float:
         raise InputError(str(err.message)) from None
 
 
+# Continuous jogs: one keep-alive request per period (the deadman stops the arm 200 ms after the last).
+KEEPALIVE_PERIOD_S = 0.1
+DEFAULT_JOG_FOR_S = 1.0
+MAX_JOG_FOR_S = 30.0
+
+
 @jog_app.command("joint", context_settings=_NEGATIVE_OK)
 def jog_joint(
     name: str = typer.Argument(..., help="Joint name, S1 … W2."),
     step_deg: str = typer.Argument(None, metavar="STEP_DEG", help="Incremental step in degrees."),
     continuous: str = typer.Option(None, "--continuous", metavar="SPEED", help="Continuous jog at SPEED deg/s."),
+    for_s: str = typer.Option(None, "--for", metavar="SECONDS",
+                              help=f"With --continuous: jog this long (default {DEFAULT_JOG_FOR_S:g}, "
+                                   f"at most {MAX_JOG_FOR_S:g} s); Ctrl-C stops at once."),
     json_out: bool = JsonOption,
     socket: str = SocketOption,
 ) -> None:
-    """Jog one joint by STEP_DEG, or continuously at --continuous SPEED deg/s."""
+    """Jog one joint by STEP_DEG, or continuously at --continuous SPEED deg/s for --for SECONDS."""
     if (step_deg is None) == (continuous is None):
         raise InputError("jog joint: give exactly one of STEP_DEG and --continuous SPEED")
-    request: dict[str, Any] = {"cmd": "jog_joint", "joint": name}
     if step_deg is not None:
-        request["step_deg"] = _number(step_deg, "STEP_DEG")
+        if for_s is not None:
+            raise InputError("jog joint: --for goes with --continuous SPEED, not with STEP_DEG")
+        request: dict[str, Any] = {"cmd": "jog_joint", "joint": name, "step_deg": _number(step_deg, "STEP_DEG")}
+        _send(request, socket, json_out=json_out, timeout_s=60.0, no_wait=False, what=f"Jog {name}")
+        return
+    speed = _number(continuous, "--continuous")
+    seconds = DEFAULT_JOG_FOR_S if for_s is None else _number(for_s, "--for")
+    if not 0 < seconds <= MAX_JOG_FOR_S:
+        raise InputError(f"jog joint: --for must be in (0, {MAX_JOG_FOR_S:g}] s, got {for_s}")
+    _jog_continuous(name, speed, seconds, socket, json_out)
+
+
+def _jog_continuous(name: str, speed: float, seconds: float, socket: str | None, json_out: bool) -> None:
+    """Send the speed request every KEEPALIVE_PERIOD_S for ``seconds``, then jog_stop (also on Ctrl-C or a refusal)."""
+    request = {"cmd": "jog_joint", "joint": name, "speed_deg_s": speed}
+    keepalives, interrupted, detail = 0, False, ""
+    with ControlClient(socket_path(socket)) as client:
+        start_deg = _joint_deg(client, name)
+        started = time.monotonic()
+        try:
+            next_due = started
+            while True:
+                client.call(request)  # refused (mode, state, another motion): SupervisorError, exit 1
+                keepalives += 1
+                if keepalives == 1:
+                    detail = client.call({"cmd": "status"})["status"].get("motion_detail", "")
+                next_due += KEEPALIVE_PERIOD_S
+                if next_due - started >= seconds:
+                    time.sleep(max(0.0, started + seconds - time.monotonic()))  # within the deadman of the last
+                    break
+                time.sleep(max(0.0, next_due - time.monotonic()))
+        except KeyboardInterrupt:
+            interrupted = True
+        finally:
+            jogged_s = time.monotonic() - started
+            # Stop under control at once, whatever ended the loop; after Ctrl-C on a fresh
+            # connection (a keep-alive's reply may still be unread on this one).
+            if interrupted:
+                client.close()
+            stop_reply = client.request({"cmd": "jog_stop"}, timeout_s=10.0)
+        status = client.call({"cmd": "status"})["status"]
+    if not stop_reply.get("ok"):
+        raise CommandFailedError(f"jog stop refused: {stop_reply.get('error', '?')}")
+    end_deg = (status.get("joints_deg") or {}).get(name)
+    moved = None if start_deg is None or end_deg is None else end_deg - start_deg
+    result = {"joint": name, "speed_deg_s": speed, "jogged_s": round(jogged_s, 2), "keepalives": keepalives,
+              "interrupted": interrupted, "detail": detail, "moved_deg": None if moved is None else round(moved, 3),
+              "motion_error": status.get("motion_error", "")}
+    if json_out:
+        emit_json(result)
     else:
-        request["speed_deg_s"] = _number(continuous, "--continuous")
-    _send(request, socket, json_out=json_out, timeout_s=5.0, no_wait=False, what=f"Jog {name}")
+        how = "interrupted (Ctrl-C) after" if interrupted else "for"
+        moved_text = "" if moved is None else f", {name} moved {moved:+.2f} deg"
+        console.print(f"Jog {name} at {speed:+g} deg/s {how} {jogged_s:.1f} s ({keepalives} keep-alives), "
+                      f"stopped{moved_text}", markup=False)
+        if "clamped" in detail:
+            console.print(detail, markup=False)
+        if result["motion_error"]:
+            console.print(f"motion error: {result['motion_error']}", markup=False)
+    if interrupted:
+        raise KeyboardInterrupt
+
+
+def _joint_deg(client: ControlClient, name: str) -> float | None:
+    return (client.call({"cmd": "status"})["status"].get("joints_deg") or {}).get(name)
 
 
 @jog_app.command("cart", context_settings=_NEGATIVE_OK)
@@ -183,7 +277,37 @@ def jog_cart(
     if frame not in ("hand", "world"):
         raise InputError(f"jog cart: --frame {frame!r} is not one of hand, world")
     request = {"cmd": "jog_cart", "axis": axis, "step": _number(step, "STEP"), "frame": frame}
-    _send(request, socket, json_out=json_out, timeout_s=5.0, no_wait=False, what=f"Jog {axis} ({frame})")
+    _send(request, socket, json_out=json_out, timeout_s=60.0, no_wait=False, what=f"Jog {axis} ({frame})")
+
+
+@jog_app.command("stop")
+def jog_stop(
+    json_out: bool = JsonOption,
+    socket: str = SocketOption,
+) -> None:
+    """Stop a continuous jog under control (allowed to every cellctl-view member)."""
+    _send({"cmd": "jog_stop"}, socket, json_out=json_out, timeout_s=10.0, no_wait=False, what="Jog stop")
+
+
+def resolve(
+    item: str = typer.Argument(..., metavar="ITEM", help="Ledger item id (cellctl items --json)."),
+    outcome: str = typer.Option(..., "--outcome", metavar="placed|rejected", help="What became of the item."),
+    note: str = typer.Option(..., "--note", metavar="TEXT", help=f"Why (1-{MAX_NOTE_CHARS} characters)."),
+    json_out: bool = JsonOption,
+    socket: str = SocketOption,
+) -> None:
+    """Resolve an item that needs attention: it was placed (boxed by hand) or rejected."""
+    import re
+
+    if not re.fullmatch(ITEM_PATTERN.strip("^$"), item):
+        raise InputError(f"resolve: {item!r} is not an item id (like item-0123456789abcdef)")
+    value = outcome.strip().lower()
+    if value not in ("placed", "rejected"):
+        raise InputError(f"resolve: --outcome {outcome!r} is not one of placed, rejected")
+    if not 1 <= len(note.strip()) <= MAX_NOTE_CHARS or len(note) > MAX_NOTE_CHARS:
+        raise InputError(f"resolve: --note must be 1-{MAX_NOTE_CHARS} characters, got {len(note)}")
+    _send({"cmd": "resolve_item", "item": item, "outcome": value, "note": note}, socket, json_out=json_out,
+          timeout_s=5.0, no_wait=False, what=f"Resolve {item} as {value}")
 
 
 def estop(
@@ -247,5 +371,6 @@ def register(app: typer.Typer) -> None:
     app.add_typer(jog_app, name="jog")
     app.command("estop")(estop)
     app.command("io")(io)
+    app.command("resolve")(resolve)
     app.command("logs")(logs)
     _ = err_console  # human errors go through cellctl.cli.main
