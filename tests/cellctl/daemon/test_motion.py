@@ -184,3 +184,19 @@ def test_a_second_motion_while_a_jog_runs_is_refused_but_its_keep_alives_are_not
         done = Done()
         motion.step_joint("S2", 1.0, done)  # at rest again: accepted
         assert done.wait() == (True, "")
+
+
+def test_abort_during_a_step_stops_the_arm_short_and_reports_it():
+    with daemon_motion() as (rig, motion):
+        _home_all(motion)
+        before = rig.true_positions()
+        done = Done()
+        motion.step_joint("S1", -30.0, done)  # about 3 s at the jog speed
+        assert motion.status()["motion"] == "moving"
+        rig.wait_for(lambda: before[0] - rig.true_positions()[0] > math.radians(2.0), what="S1 on its way")
+        motion.abort()
+        ok, reason = done.wait()
+        assert not ok and reason == "step of S1 by -30 deg stopped by an abort before its end"
+        rig.wait_for(lambda: abs(rig.link.velocities_rad_s()[0]) < 1e-3, what="S1 at rest")
+        assert math.radians(2.0) < before[0] - rig.true_positions()[0] < math.radians(25.0)
+        assert motion.status()["motion"] == "idle"
