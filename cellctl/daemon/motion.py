@@ -12,8 +12,8 @@ whole cell, on the motion layer (:class:`~cellctl.motion.homing.HomingSequencer`
   following errors, drive faults) reaches ``done(False, str(err))``.
 * A continuous jog runs in the link's cycle (the Jogger's velocity tracker);
   each :meth:`DaemonMotion.jog_joint` call is a keep-alive, and without one
-  within ``jog.keepalive_timeout_s`` (200 ms on the link's clock) the arm
-  decelerates by itself (the deadman).  The speed in deg/s is converted to
+  within ``jog.keepalive_timeout_s`` (200 ms of real time, also on a plant
+  simulated at K × real time) the arm decelerates by itself (the deadman).  The speed in deg/s is converted to
   the Jogger's fraction of the joint's jog speed and clamped to it
   (``motion_detail`` in :meth:`DaemonMotion.status` and a log line say so).
 * :meth:`DaemonMotion.abort` (E-stop, Abort) cancels homing (no further group
@@ -67,7 +67,7 @@ class DaemonMotion:
         self.arm = kin.arm
         self.workspace = workspace if workspace is not None else Workspace(kin)
         self.homing = HomingSequencer(link, self.arm)
-        self.jogger = Jogger(link, kin, self.workspace, homing=self.homing)
+        self.jogger = Jogger(link, _real_time_deadman(kin, link), self.workspace, homing=self.homing)
         self._lock = threading.Lock()
         self._worker: threading.Thread | None = None
         self._kind = "idle"  # idle | homing | moving (the worker's motion)
@@ -306,6 +306,23 @@ class DaemonMotion:
         if name not in self.arm.joint_names:
             raise SupervisorError(f"unknown joint {name!r}; joints are {', '.join(self.arm.joint_names)}")
         return name
+
+
+def _real_time_deadman(kin, link):
+    """``kin`` for the Jogger with the deadman in real seconds.
+
+    The Jogger times keep-alives on the link's clock, which a simulated plant
+    runs at K × real time (``--plant-speed K``); the keep-alives come from an
+    operator in real time, so the deadman time is K × ``keepalive_timeout_s``
+    on that clock (200 ms of the operator's time at any K).
+    """
+    speed = float(getattr(getattr(link, "clock", None), "speed", 1.0) or 1.0)
+    if speed == 1.0:
+        return kin
+    from cellctl.kinematics.ik import Pa10Kinematics
+
+    jog = kin.arm.jog.model_copy(update={"keepalive_timeout_s": kin.arm.jog.keepalive_timeout_s * speed})
+    return Pa10Kinematics(kin.arm.model_copy(update={"jog": jog}))
 
 
 def _finite(value: float, what: str) -> float:

@@ -200,3 +200,17 @@ def test_abort_during_a_step_stops_the_arm_short_and_reports_it():
         rig.wait_for(lambda: abs(rig.link.velocities_rad_s()[0]) < 1e-3, what="S1 at rest")
         assert math.radians(2.0) < before[0] - rig.true_positions()[0] < math.radians(25.0)
         assert motion.status()["motion"] == "idle"
+
+
+def test_the_deadman_counts_real_time_on_a_plant_simulated_faster():
+    from types import SimpleNamespace
+
+    from cellctl.cell.devices import ScaledClock
+    from cellctl.daemon.motion import _real_time_deadman
+    from cellctl.kinematics.ik import Pa10Kinematics
+
+    kin = Pa10Kinematics(ArmConfig())
+    fast = _real_time_deadman(kin, SimpleNamespace(clock=ScaledClock(4.0)))
+    assert fast.arm.jog.keepalive_timeout_s == pytest.approx(4.0 * kin.arm.jog.keepalive_timeout_s)
+    assert np.array_equal(fast.arm.max_speed_rad_s, kin.arm.max_speed_rad_s)  # nothing else changes
+    assert _real_time_deadman(kin, SimpleNamespace(clock=ScaledClock(1.0))) is kin
