@@ -137,7 +137,7 @@ def soak(
     Progress on stderr; report.json in --out is rewritten as the soak goes.  Exit code 0 when nothing was
     lost or duplicated, no safety violation happened and every item is accounted for; 1 otherwise.
     """
-    from cellctl.cli.common import console, emit_json, err_console
+    from cellctl.cli.common import console, emit_json
 
     if items is not None and items < 1:
         raise typer.BadParameter(f"--items: must be at least 1, got {items}")
@@ -150,7 +150,16 @@ def soak(
     if not config.is_file():
         raise ConfigError(f"{config}: file not found")
     options = load_object(SOAK_OPTIONS)(profile=faults, items=items, seed=seed, speed=speed, out=out, config=config)
-    report = load_object(SOAK_TARGET)(options, progress=lambda text: err_console.print(text, markup=False, highlight=False))
+    import sys
+
+    def progress(text: str) -> None:  # plain lines: a soak's stderr goes to a log
+        print(text, file=sys.stderr, flush=True)
+
+    try:
+        report = load_object(SOAK_TARGET)(options, progress=progress)
+    except KeyboardInterrupt:
+        console.print("sim soak interrupted; report.json in the folder printed at the start holds what was done")
+        raise typer.Exit(1) from None
     summary = report["summary"]
     from rich.table import Table
 

@@ -79,9 +79,9 @@ class Profile:
 
 
 PROFILES: dict[str, Profile] = {
-    "ci": Profile("ci", items=8, faults=20, min_each=1, speed=4.0, wrong_every=8, item_plant_s=30.0,
+    "ci": Profile("ci", items=10, faults=18, min_each=1, speed=4.0, wrong_every=10, item_plant_s=40.0,
                   description="make test: every kind once, a few minutes real"),
-    "full": Profile("full", items=500, faults=240, min_each=10, speed=4.0, wrong_every=25, item_plant_s=30.0,
+    "full": Profile("full", items=500, faults=240, min_each=10, speed=4.0, wrong_every=25, item_plant_s=40.0,
                     description="issue 7: 500 items, >= 200 faults, >= 10 of every kind"),
 }
 

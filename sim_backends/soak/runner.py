@@ -40,8 +40,11 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
+from datetime import datetime
 from pathlib import Path
 from typing import Any, Callable
 
@@ -90,6 +93,13 @@ class SoakOptions:
     #: cycle.arm_speed_fraction of the run's config (as sim run's 0.5: at full speed a
     #: stalled servo cycle on a loaded machine trips the following error, 0x8611).
     speed_fraction: float = 0.5
+    #: Real-time belt speed cap, mm/s (see :meth:`Soak._adapt_config`).
+    belt_real_mm_s: float = 375.0
+    #: Plant seconds of Execute after a fault ended before it counts as absorbed/recovered.
+    settle_plant_s: float = 12.0
+    #: An operator intervention within this many plant seconds after a fault was
+    #: settled is that fault's late consequence (e.g. a drive fault seen at the next move).
+    late_plant_s: float = 30.0
 
 
 # -- the daemon subprocess ---------------------------------------------------------
@@ -147,9 +157,9 @@ class DaemonProcess:
     def status(self) -> dict[str, Any]:
         return self.call({"cmd": "status"})["status"]
 
-    def command(self, name: str, wait_s: float = 0.0, **fields: Any) -> dict[str, Any]:
+    def command(self, command_name: str, wait_s: float = 0.0, **fields: Any) -> dict[str, Any]:
         """A command; with ``wait_s`` its completion (``outcome`` done/failed/timeout)."""
-        reply = self.call({"cmd": name, **fields})
+        reply = self.call({"cmd": command_name, **fields})
         serial = reply.get("serial")
         if wait_s and serial:
             return self.call({"cmd": "wait", "serial": int(serial), "timeout_s": float(wait_s)}, timeout_s=wait_s + 5)
@@ -194,12 +204,13 @@ def read_ledger(path: Path) -> list[Any]:
 
 
 def current_item(records: list[Any]) -> tuple[str | None, str]:
-    """(item id, cycle step) of the item the cycle works on; (None, "waiting") between items."""
+    """(item id, cycle step) of the item the cycle works on; (None, "arrival") between items
+    (the cycle runs the belt until the next item blocks the model station's photo-eye)."""
     for record in reversed(records):
         state = record.state.value
         if state not in FINAL:
             return record.item_id, record.current_step or STEP_OF_STATE.get(state, state)
-    return None, "waiting"
+    return None, "arrival"
 
 
 # -- the soak ------------------------------------------------------------------------
@@ -224,6 +235,7 @@ class ActiveFault:
     resumed: bool = False  # hold/stop: the operator's planned resume done
     rest_since: float | None = None
     execute_since: float | None = None
+    execute_since_plant: float | None = None
 
 
 class Soak:
@@ -253,9 +265,18 @@ class Soak:
         self.daemon_restarts = 0
         self.box_changes = 0
         self.interventions = 0
+        self.spontaneous = 0
+        self.last_settled: tuple[dict[str, Any], float] | None = None
         self.active: ActiveFault | None = None
         self.next_fault = 0
         self.records: list[Any] = []
+        #: ledger item id -> plant item id (see :meth:`match_arrivals`)
+        self.match: dict[str, str] = {}
+        #: (wall time, {plant id: (state, y_mm)}) of the last polls, to match late-seen arrivals
+        self.track: deque[tuple[float, dict[str, tuple[str, float]]]] = deque(maxlen=600)
+        self.extra_records = 0
+        self.unmatched: set[str] = set()
+        self.settle_since: float | None = None
         self.truth: dict[str, Any] = {}
         self.status: dict[str, Any] | None = None
         self.error = ""
@@ -301,7 +322,7 @@ class Soak:
         run_options = RunOptions(config=self.options.config, items=self.profile.items, seed=self.options.seed,
                                  speed=self.speed)
         config_path = run_config(run_options, self.folder)
-        self._set_speed_fraction(config_path)
+        self._adapt_config(config_path)
         from cellctl.config.cell import load_cell_config
 
         config = load_cell_config(config_path)
@@ -309,6 +330,17 @@ class Soak:
 
         centres = [box_centre_mm(i) for i in range(BOX_COUNT)]
         self.box_index = {b.name: _plant_box_index(b, centres) for b in config.cycle.boxes}
+        previous = None
+        if threading.current_thread() is threading.main_thread():
+            # SIGTERM (a CI timeout, `kill`) ends the soak like Ctrl-C: processes closed, report written.
+            previous = signal.signal(signal.SIGTERM, _interrupt)
+        try:
+            return self._run(config_path, config)
+        finally:
+            if previous is not None:
+                signal.signal(signal.SIGTERM, previous)
+
+    def _run(self, config_path: Path, config: Any) -> dict[str, Any]:
         timeout_s = self.options.timeout_s or (600.0 + self.profile.items * 120.0 / min(self.speed, 4.0))
         deadline = time.monotonic() + timeout_s
         try:
@@ -340,13 +372,22 @@ class Soak:
                 report = self.write_report()
         return report
 
-    def _set_speed_fraction(self, config_path: Path) -> None:
+    def _adapt_config(self, config_path: Path) -> None:
+        """The run copy of the config: the arm's speed fraction, and the belt no faster
+        in REAL time than :attr:`SoakOptions.belt_real_mm_s`: the photo-eyes are polled
+        over Modbus in real time, and at K × 250 mm/s a small cloth (124 mm, No.10)
+        blocks the beam for 0.12 s, less than a poll takes on a loaded machine, so
+        arrivals were missed (the first soaks lost items that way)."""
         import yaml
 
         from cellctl.config.loader import load_yaml
 
         data = load_yaml(config_path)
-        data["cycle"] = {**(data.get("cycle") or {}), "arm_speed_fraction": self.options.speed_fraction}
+        cycle = dict(data.get("cycle") or {})
+        cycle["arm_speed_fraction"] = self.options.speed_fraction
+        belt = float(cycle.get("belt_speed_mm_s", 250.0))
+        cycle["belt_speed_mm_s"] = round(min(belt, self.options.belt_real_mm_s / self.speed), 1)
+        data["cycle"] = cycle
         config_path.write_text(yaml.safe_dump(data, sort_keys=False))
 
     def shutdown(self) -> None:
@@ -376,9 +417,48 @@ class Soak:
 
     # -- one period -------------------------------------------------------------
 
-    def tick(self) -> None:
+    def observe(self) -> None:
+        """Truth and ledger now; new ledger records matched to plant items."""
         self.truth = self.sim.truth()
+        self.track.append((time.time(), {i["id"]: (i["state"], float(i["y_mm"])) for i in self.truth.get("items", [])}))
         self.records = read_ledger(self.ledger_path())
+        self.match_arrivals()
+
+    def match_arrivals(self) -> None:
+        """Which plant item a new ledger record is: the fed item of this box set
+        that had just blocked the model station's photo-eye when the record was
+        added (the most downstream unmatched item on the belt between the entry
+        and just past the eye, in the poll nearest the record's ``arrived_at``).
+        Order alone is not enough: an arrival the daemon missed while it was
+        down, or a photo-eye edge without an item, would shift every later pair."""
+        fed = {f.plant_id for f in self.shift_items()}
+        taken = set(self.match.values())
+        for record in self.records:
+            if record.item_id in self.match or record.item_id in self.unmatched:
+                continue
+            try:
+                arrived = datetime.fromisoformat(record.arrived_at.replace("Z", "+00:00")).timestamp()
+            except ValueError:
+                arrived = time.time()
+            if not self.track:
+                continue
+            _, seen = min(self.track, key=lambda entry: abs(entry[0] - arrived))
+            candidates = [(y, pid) for pid, (state, y) in seen.items()
+                          if pid in fed and pid not in taken and state == "on_belt" and ENTRY_Y_MM - 100 <= y <= -700.0]
+            if candidates:
+                plant_id = max(candidates)[1]
+                self.match[record.item_id] = plant_id
+                taken.add(plant_id)
+            else:
+                self.unmatched.add(record.item_id)  # an arrival no fed item explains
+                log.warning("soak_unmatched_arrival", item=record.item_id)
+
+    def fed_of(self, record: Any) -> Fed | None:
+        plant_id = self.match.get(record.item_id)
+        return next((f for f in self.fed if f.plant_id == plant_id), None) if plant_id else None
+
+    def tick(self) -> None:
+        self.observe()
         self.poll_status()
         self.note_finals()
         self.feed()
@@ -389,24 +469,39 @@ class Soak:
             self.write_report()
 
     def note_finals(self) -> None:
-        fed = self.shift_items()
-        for index, record in enumerate(self.records):
+        for record in self.records:
             state = record.state.value
-            if state not in FINAL or record.item_id in self.finals_reported or index >= len(fed):
+            fed = self.fed_of(record)
+            if state not in FINAL or record.item_id in self.finals_reported or fed is None:
                 continue
             self.finals_reported.add(record.item_id)
             self.last_final_plant = self.plant_s()
             where = record.box if state == "placed" else (record.reject_reason or record.attention_reason or "")
-            self.say(f"{self.tag()} {fed[index].plant_id} {state} {where} | faults {len(self.faults)} | "
+            self.say(f"{self.tag()} {fed.plant_id} {state} {where} | faults {len(self.faults)} | "
                      f"state {self.state()}")
 
+    def shift_settled(self) -> bool:
+        """Every record of this box set final, nothing in the pads, no fed item
+        still on the belt (a rejected one rides into the bin with the next belt run)."""
+        if any(r.state.value not in FINAL for r in self.records):
+            return False
+        plant = {i["id"]: i["state"] for i in self.truth.get("items", [])}
+        if "held" in plant.values():
+            return False
+        return not any(plant.get(f.plant_id) == "on_belt" for f in self.shift_items())
+
     def finished(self) -> bool:
-        if len(self.fed) < self.profile.items or self.active is not None:
+        if len(self.fed) < self.profile.items or self.active is not None or self.next_fault < len(self.plan):
             return False
-        if self.finals() < self.profile.items:
+        if self.shift_settled():
+            return True
+        if any(r.state.value not in FINAL for r in self.records) or self.state() != "Execute":
+            self.settle_since = None
             return False
-        busy = [i for i in self.truth.get("items", []) if i["state"] == "held"]
-        return not busy and self.state() in ("Execute", "Idle", "Stopped")
+        # All final: the cycle's arrival polls run the belt, so a last rejected item
+        # rides into the bin; an item that stays on the belt is reported as such.
+        self.settle_since = self.settle_since or time.monotonic()
+        return time.monotonic() - self.settle_since > 60.0
 
     # -- feeding ------------------------------------------------------------------
 
@@ -417,7 +512,8 @@ class Soak:
         on_belt = [i for i in truth_items.values() if i["state"] == "on_belt"]
         in_shift = len(self.shift_items())
         if (self._pending_feed is None and len(self.fed) < self.profile.items and in_shift < BOX_SET
-                and self.state() == "Execute" and not any(i["y_mm"] < FEED_CLEAR_Y_MM for i in on_belt)):
+                and self.state() == "Execute" and not any(i["y_mm"] < FEED_CLEAR_Y_MM for i in on_belt)
+                and self.belt_waits_for_arrival(on_belt)):
             number = len(self.fed) + 1
             cloth = (number - 1) % CLOTHS
             wrong = bool(self.profile.wrong_every) and number % self.profile.wrong_every == 0
@@ -429,11 +525,10 @@ class Soak:
             self.sim.post("/items", spec)
             self._pending_feed = None
         # Slip (and the wrong-item swap) once the item's model photo is taken (as sim run's feeder).
-        fed = self.shift_items()
-        for index, record in enumerate(self.records):
-            if index >= len(fed) or fed[index].slipped or record.state.value == "arrived":
+        for record in self.records:
+            item = self.fed_of(record)
+            if item is None or item.slipped or record.state.value == "arrived":
                 continue
-            item = fed[index]
             item.slipped = True
             plant = truth_items.get(item.plant_id)
             if plant is None or plant["state"] != "on_belt" or record.state.value in FINAL:
@@ -448,6 +543,20 @@ class Soak:
             except OSError as err:  # 400: it left the belt meanwhile
                 log.info("slip_refused", item=item.plant_id, error=str(err))
 
+    def belt_waits_for_arrival(self, on_belt: list[dict[str, Any]]) -> bool:
+        """The next item only when every item on the belt has its ledger record and
+        none is still to be indexed: an item fed during an index would ride past the
+        model station's photo-eye with the belt, never seen (found by the first soaks)."""
+        states = {self.match[r.item_id]: r.state.value for r in self.records if r.item_id in self.match}
+        fed = {f.plant_id for f in self.fed}
+        for item in on_belt:
+            if item["id"] not in fed:
+                continue
+            state = states.get(item["id"])
+            if state is None or state in ("arrived", "modelled"):
+                return False
+        return True
+
     # -- faults ---------------------------------------------------------------------
 
     def faults_step(self) -> None:
@@ -458,10 +567,12 @@ class Soak:
             return
         planned = self.plan[self.next_fault]
         progress = self.progress_value()
-        if progress < planned.at_progress:
+        all_through = len(self.fed) >= self.profile.items and self.shift_settled()
+        if progress < planned.at_progress and not all_through:
             return
         item_id, step = current_item(self.records)
-        if planned.kind == "vacuum_leak" and step != "place" and progress < planned.at_progress + 1.5:
+        if (planned.kind == "vacuum_leak" and step != "place" and progress < planned.at_progress + 1.5
+                and not all_through):
             return  # "a vacuum leak while carrying": wait for the next carry
         self.next_fault += 1
         self.fire(planned, item_id, step)
@@ -497,13 +608,7 @@ class Soak:
             self.active.record["state_path"].append(self.state())
 
     def plant_id_of(self, item_id: str | None) -> str | None:
-        if item_id is None:
-            return None
-        fed = self.shift_items()
-        for index, record in enumerate(self.records):
-            if record.item_id == item_id and index < len(fed):
-                return fed[index].plant_id
-        return None
+        return self.match.get(item_id) if item_id is not None else None
 
     def observe_fault(self) -> None:
         active = self.active
@@ -525,14 +630,18 @@ class Soak:
             return
         if state == "Execute":
             active.execute_since = active.execute_since or now
-            if now - active.execute_since >= 1.0:
+            active.execute_since_plant = active.execute_since_plant or self.plant_s()
+            # Execute for a while (plant time) before "absorbed": a latched drive fault
+            # shows only at the next move, a lost frame at the next grab.
+            if (now - active.execute_since >= 1.0
+                    and self.plant_s() - active.execute_since_plant >= self.options.settle_plant_s):
                 left = any(s not in ("Execute",) for s in record["state_path"])
                 if record["outcome"] is None:
                     record["outcome"] = ("planned" if kind in ("hold", "stop") else
                                          "recovered" if left else "absorbed")
                 self.finish_fault()
             return
-        active.execute_since = None
+        active.execute_since = active.execute_since_plant = None
         if state in REST_STATES:
             active.rest_since = active.rest_since or now
         patience = self.options.operator_patience_s + (3.0 if state == "Suspended" else 0.0)
@@ -541,6 +650,7 @@ class Soak:
 
     def finish_fault(self) -> None:
         record = self.active.record
+        self.last_settled = (record, self.plant_s())
         self.say(f"{self.tag()} fault {record['index'] + 1} {record['kind']} → {record['outcome']} "
                  f"({' → '.join(record['state_path'])})")
         self.active = None
@@ -589,12 +699,26 @@ class Soak:
         self.poll_status()
         entry = {"plant_s": round(self.plant_s() - self.t0_plant, 2), "why": why, "state": self.state(),
                  "attention": list((self.status or {}).get("attention") or []), "actions": []}
+        late = self.last_settled
         if self.active is not None:
             self.active.record["outcome"] = "operator"
             self.active.record["operator"].append(len(self.operator_log))
+            entry["fault"] = self.active.planned.index + 1
+        elif late is not None and self.plant_s() - late[1] <= self.options.late_plant_s \
+                and late[0]["outcome"] in ("absorbed", "recovered"):
+            # The consequence came after the fault was counted absorbed: it was not.
+            late[0]["outcome"] = "operator"
+            late[0]["late"] = True
+            late[0]["operator"].append(len(self.operator_log))
+            entry["fault"] = late[0]["index"] + 1
+            entry["why"] += f" (late consequence of fault {late[0]['index'] + 1} ({late[0]['kind']}))"
+        else:
+            # Not explained by an injected fault (e.g. a following error of a starved servo stream).
+            self.spontaneous += 1
+            entry["fault"] = None
         self.operator_log.append(entry)
         said = "; ".join(f"{a.get('what')} → {a.get('do')}" for a in entry["attention"]) or "(attention list empty)"
-        self.say(f"{self.tag()} operator ({why}): status {entry['state']}: {said}")
+        self.say(f"{self.tag()} operator ({entry['why']}): status {entry['state']}: {said}")
         try:
             self.operator_start(why, entry=entry)
         except CellError as err:
@@ -615,6 +739,7 @@ class Soak:
         self.sim.delete("/faults")  # nothing injected may linger into the restart
         deadline = time.monotonic() + 120.0
         while time.monotonic() < deadline:
+            self.observe()
             self.poll_status()
             state = self.state()
             if state == "down":
@@ -682,12 +807,10 @@ class Soak:
     def take_flagged_items(self, actions: list[str]) -> None:
         """Items in the pads, and items the ledger flags that still lie on the belt,
         are taken away by hand (``DELETE /items/<id>``); the valves are forced off."""
-        self.truth = self.sim.truth()
-        self.records = read_ledger(self.ledger_path())
+        self.observe()
         plant = {i["id"]: i for i in self.truth.get("items", [])}
-        fed = self.shift_items()
-        flagged = {fed[i].plant_id for i, r in enumerate(self.records)
-                   if i < len(fed) and r.state.value == "needs_attention"}
+        flagged = {self.match[r.item_id] for r in self.records
+                   if r.state.value == "needs_attention" and r.item_id in self.match}
         held = [i["id"] for i in plant.values() if i["state"] == "held"]
         for plant_id in held + sorted(p for p in flagged if plant.get(p, {}).get("state") == "on_belt"):
             self.sim.delete(f"/items/{plant_id}")
@@ -705,15 +828,12 @@ class Soak:
         fed = self.shift_items()
         if len(fed) < BOX_SET or len(self.fed) >= self.profile.items or self.active is not None:
             return
-        if sum(1 for r in self.records if r.state.value in FINAL) < len(fed):
-            return
-        plant = {i["id"]: i for i in self.truth.get("items", [])}
-        if any(plant.get(f.plant_id, {}).get("state") == "held" for f in fed):
+        if not self.shift_settled():
             return
         self.say(f"{self.tag()} box change: boxes of box set {self.shift + 1} shipped, new ledger")
         self.daemon.terminate()
         self.daemon = None
-        self.truth = self.sim.truth()
+        self.observe()
         self.snapshot_shift()
         for item in self.truth.get("items", []):
             if item["state"] == "in_box":
@@ -738,10 +858,10 @@ class Soak:
         items, extra = [], 0
         for shift in range(self.shift + 1):
             records = shift_records.get(shift, [])
-            fed = self.shift_items(shift)
-            extra += max(0, len(records) - len(fed))
-            for index, item in enumerate(fed):
-                record = records[index] if index < len(records) else None
+            by_plant = {self.match[r.item_id]: r for r in records if r.item_id in self.match}
+            extra += sum(1 for r in records if r.item_id not in self.match)
+            for item in self.shift_items(shift):
+                record = by_plant.get(item.plant_id)
                 truth = plant.get(item.plant_id, {})
                 state, box = truth.get("state", "missing"), truth.get("box")
                 if item.plant_id in self.shipped:
@@ -772,6 +892,7 @@ class Soak:
             "profile": self.profile.name, "seed": self.options.seed, "speed": self.speed,
             "items_planned": self.profile.items, "faults_planned": len(self.plan),
             "operator_interventions": self.interventions, "daemon_restarts": self.daemon_restarts,
+            "interventions_without_fault": self.spontaneous,
             "box_changes": self.box_changes,
             "plant_time_s": round(self.plant_s() - self.t0_plant, 1),
             "real_time_s": round(time.monotonic() - self.started_real, 1),
@@ -787,6 +908,10 @@ class Soak:
         temporary.replace(path)
         self._last_write = time.monotonic()
         return report
+
+
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
 
 
 def run_soak(options: SoakOptions, progress: Callable[[str], None] | None = None) -> dict[str, Any]:

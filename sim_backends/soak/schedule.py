@@ -10,7 +10,7 @@ moments of random cycle steps whatever the run's real pace.
 >>> from sim_backends.soak.profiles import get_profile
 >>> plan = plan_faults(get_profile("ci"), seed=3)
 >>> len(plan), plan == plan_faults(get_profile("ci"), seed=3)
-(20, True)
+(18, True)
 >>> all(a.at_progress <= b.at_progress for a, b in zip(plan, plan[1:]))
 True
 """
