@@ -71,6 +71,9 @@ cycle:                          # cellctl.config.cell.CycleConfig (the one cycle
   servo_tolerance_mm: 8.0
   servo_tolerance_deg: 3.0
   servo_max_iterations: 5
+  # Half the arm's speed limits: on a loaded 2-core machine a stalled servo cycle at full
+  # speed trips the drives' following error (docs/cycle.md).
+  arm_speed_fraction: 0.5
   pick_retries: 2               # a retried pick presses deeper, then shallower (cellctl/cell/arm.py)
   # The box rack of the simulated plant (sim_backends/plant/items.py box_centre_mm):
   # 12 boxes, rows at y = 370 + 230·row; z = the rack top (the boxes' opening plane).

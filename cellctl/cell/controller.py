@@ -96,8 +96,10 @@ class FeedingBelt:
 class TimedPickCycle(PickCycle):
     """:class:`PickCycle` that keeps, per item, where its time went."""
 
-    def __init__(self, *args: Any, book: dict[str, float], arm_times: Any, **kwargs: Any) -> None:
+    def __init__(self, *args: Any, book: dict[str, float], arm_times: Any,
+                 observers: list[Callable[[str, dict[str, Any]], None]] | None = None, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
+        self.observers = observers if observers is not None else []
         self.book = book
         self.arm_times = arm_times
         self.item_times: dict[str, dict[str, float]] = {}
@@ -122,8 +124,13 @@ class TimedPickCycle(PickCycle):
         begin = getattr(self.arm, "begin_item", None)
         if begin is not None:
             begin()
+        record = None
         try:
-            return super().run_item(item_id)
+            record = super().run_item(item_id)
+            return record
+        except CellError as err:
+            self._notify("error", error=err)
+            raise
         finally:
             after = self._totals()
             spent = {key: after.get(key, 0.0) - before.get(key, 0.0) for key in after}
@@ -135,6 +142,37 @@ class TimedPickCycle(PickCycle):
             if previous:  # a resumed item: add up
                 spent = {k: spent.get(k, 0.0) + previous.get(k, 0.0) for k in set(spent) | set(previous)}
             self.item_times[item_id] = spent
+            if record is not None:
+                self._notify("item", item=item_id, state=record.state.value, seconds=spent["total"])
+
+    def _notify(self, kind: str, **event: Any) -> None:
+        for observer in list(self.observers):
+            try:
+                observer(kind, event)
+            except Exception as err:  # an observer (metrics) never stops the cycle
+                log.warning("cycle_observer_failed", error=repr(err))
+
+
+class ObservedVision:
+    """The cycle's vision, telling ``observers`` every recognition's time and fitness."""
+
+    def __init__(self, vision: Any, observers: list[Callable[[str, dict[str, Any]], None]]) -> None:
+        self._vision, self._observers = vision, observers
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._vision, name)
+
+    def recognize(self, item_id: str, left: Any, right: Any) -> Any:
+        started = time.perf_counter()
+        pose = self._vision.recognize(item_id, left, right)
+        event = {"item": item_id, "seconds": time.perf_counter() - started, "fitness": float(pose.fitness),
+                 "found": bool(pose.found)}
+        for observer in list(self._observers):
+            try:
+                observer("recognition", event)
+            except Exception as err:
+                log.warning("cycle_observer_failed", error=repr(err))
+        return pose
 
 
 class CellController:
@@ -164,6 +202,9 @@ class CellController:
         self._acting_thread: threading.Thread | None = None
         self._opened = False
         self.recovered: list[str] = []
+        #: ``observer(kind, event)`` for "item" (item, state, seconds), "recognition"
+        #: (item, seconds, fitness, found) and "error" (error): the daemon's metrics.
+        self.observers: list[Callable[[str, dict[str, Any]], None]] = []
 
     # -- life cycle --------------------------------------------------------------
 
@@ -200,9 +241,10 @@ class CellController:
             ledger=self.ledger, machine=self.machine,
             belt=Timed(FeedingBelt(d.conveyor, cycle_config.belt_speed_mm_s), "belt", book),
             io=Timed(d.io, "io", book), model_camera=Timed(d.model_camera, "cameras", book),
-            stereo=Timed(d.stereo, "cameras", book), vision=Timed(vision, "vision", book), arm=self.arm,
+            stereo=Timed(d.stereo, "cameras", book),
+            vision=Timed(ObservedVision(vision, self.observers), "vision", book), arm=self.arm,
             config=supervisor_cycle_config(cycle_config), box_for=boxes, sleep=self._timed_sleep,
-            book=book, arm_times=self.arm.times,
+            book=book, arm_times=self.arm.times, observers=self.observers,
         )
         self.interlocks = InterlockLoop(
             self.machine, InterlockLogic(self.interlock_config),
@@ -310,6 +352,26 @@ class CellController:
             "items_done": self.worker.items_done if self.worker else 0,
         }
 
+    def threads_alive(self) -> str:
+        """"" while the interlock, acting-state and cycle threads all run; else the dead one."""
+        if self.interlocks is not None and not self.interlocks.alive:
+            return "interlocks"
+        if self._acting_thread is not None and not self._acting_thread.is_alive():
+            return "acting states"
+        if self.worker is not None and not self.worker.alive:
+            return "cycle"
+        return ""
+
+    def drive_faults(self) -> dict[str, str]:
+        """Drives that report a fault: name -> "fault code 0x…" (for the operator)."""
+        faults = {}
+        for name, state in self.devices.servo.states().items():
+            if not state.connected:
+                faults[name] = "no heartbeat: the drive does not answer on the bus"
+            elif state.fault_code or state.power_state.name == "FAULT":
+                faults[name] = f"0x{state.fault_code:04X} {state.fault_text}" if state.fault_code else "fault"
+        return faults
+
     def final_items(self) -> list:
         return self.ledger.items(states=(ItemState.PLACED, ItemState.REJECTED, ItemState.NEEDS_ATTENTION))
 
@@ -349,6 +411,8 @@ class CellController:
         except CellError as err:
             return f"cannot read the vacuum switches before Start: {err}"
         held = [str(pad) for pad, on in enumerate(vacuum, start=1) if on]
+        if held and self.ledger is not None and self.ledger.items(states=(ItemState.HELD,)):
+            return None  # the ledger's held item: Start resumes its place step
         if held:
             return (f"pad(s) {', '.join(held)} still hold an item: release it (valves off, blow-off) "
                     "and put it aside before Start")

@@ -19,6 +19,9 @@ def daemon(
     metrics_port: int = typer.Option(None, "--metrics-port", min=0, max=65535,
                                      help="Serve Prometheus metrics on 127.0.0.1:PORT."),
     no_servo: bool = typer.Option(False, "--no-servo", help="Connect the conveyor and I/O only."),
+    plant_speed: float = typer.Option(1.0, "--plant-speed", min=0.1, max=20.0,
+                                      help="Simulated plant only: its clock rate (cellctl sim serve --speed K)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the recognition's genetic algorithm."),
     period_s: float = typer.Option(0.02, "--period", min=0.001, max=1.0, help="Supervisor loop period, s."),
     log_level: str = typer.Option("info", "--log-level", help="debug, info, warning or error."),
 ) -> None:
@@ -37,6 +40,8 @@ def daemon(
         ledger_from_config=ledger is None and not no_ledger and config is not None,
         servo=not no_servo,
         metrics_port=metrics_port,
+        plant_speed=plant_speed,
+        seed=seed,
         period_s=period_s,
         log_level=log_level.lower(),
     )

@@ -14,7 +14,7 @@ too, with "nothing to do" advice, so the operator knows why it waits.
 >>> findings = findings_for(state="Aborted", stop_reason="E-stop chain opened", inputs=inputs)
 >>> findings[0]["what"]
 'The E-stop chain is open (an E-stop button is pressed or the safety relay is open).'
->>> "cellctl clear" in findings[0]["do"]
+>>> "reset button" in findings[0]["do"]
 True
 """
 
@@ -26,6 +26,10 @@ from typing import Any, Iterable
 MAX_ITEMS_LISTED = 5
 
 RESTART = "then `cellctl clear`, `cellctl reset` and `cellctl start`"
+# A safety trip latches until the reset button's rising edge (cellctl.supervisor.interlocks).
+ACKNOWLEDGE = ("press the reset button on the cell (it acknowledges the safety trip and clears the abort), "
+               "then `cellctl reset` and `cellctl start`")
+SAFETY_WORDS = ("E-stop", "door", "safety")
 
 
 def findings_for(*, state: str, stop_reason: str = "", stop_source: str = "", inputs: dict[str, Any] | None = None,
@@ -45,9 +49,9 @@ def findings_for(*, state: str, stop_reason: str = "", stop_source: str = "", in
     if inputs is not None:
         if not inputs.get("estop_healthy", True):
             add("The E-stop chain is open (an E-stop button is pressed or the safety relay is open).",
-                "Make sure the cell is safe, release the E-stop, " + RESTART + ".")
+                "Make sure the cell is safe, release the E-stop, " + ACKNOWLEDGE + ".")
         if not inputs.get("door_closed", True):
-            add("The cell door is open.", "Close the door when nobody is inside, " + RESTART + ".")
+            add("The cell door is open.", "Close the door when nobody is inside, " + ACKNOWLEDGE + ".")
         if not inputs.get("air_pressure_ok", True):
             add("The air pressure is low (pressure switch open).",
                 "Check the compressor and the air supply. The cell waits in Suspended and resumes by itself "
@@ -76,7 +80,10 @@ def findings_for(*, state: str, stop_reason: str = "", stop_source: str = "", in
         what = f"The cell stopped at once (Aborted): {why}."
         if stop_source == "cycle" or cycle_error:
             what = f"The pick cycle failed and the cell stopped at once (Aborted): {cycle_error or why}."
-        add(what, "Fix the cause named, " + RESTART + ".")
+        if any(word in why for word in SAFETY_WORDS):
+            add(what, "Once the cell is safe, " + ACKNOWLEDGE + ".")
+        else:
+            add(what, "Fix the cause named, " + RESTART + ".")
     elif state == "Held":
         add(f"The cell is held{' by ' + stop_source if stop_source else ''}.", "`cellctl unhold` to continue.")
     elif state == "Suspended" and not any("air pressure" in f["what"] for f in out):

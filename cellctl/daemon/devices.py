@@ -7,10 +7,15 @@ daemon's ``READY=1`` means "every driver is connected".  A device that fails
 closes the ones already open and raises its DriverError (the daemon exits
 non-zero; systemd restarts it).
 
-What is integrated: stops (quick stop of the drives, conveyor stop, outputs
-to their safe state), the interlock inputs, reading and forcing outputs.
-Not yet: homing/jogging through the motion layer and the production cycle
-(the lead's integration of ``cellctl.supervisor.cycle``).
+:class:`CellDeviceSet` is the control API's view of the drivers: stops
+(quick stop of the drives, conveyor stop, outputs to their safe state), the
+interlock inputs, reading and forcing outputs.  With the whole cell the
+drivers belong to the cell controller (``owned=False``: closing the set
+leaves them open for it to close).
+
+The safe state keeps a held item held: the valves of pads whose vacuum switch
+reports an item, and the compressor that feeds them, stay on (dropping an
+item is not safe; the same rule as the E-stop's).
 """
 
 from __future__ import annotations
@@ -27,10 +32,11 @@ log = get_logger("daemon.devices")
 class CellDeviceSet:
     """:class:`~cellctl.daemon.controller.CellDevices` on the real drivers."""
 
-    def __init__(self, conveyor: Any, io: Any, servo: Any | None) -> None:
+    def __init__(self, conveyor: Any, io: Any, servo: Any | None, *, owned: bool = True) -> None:
         self.conveyor = conveyor
         self.io = io
         self.servo = servo
+        self.owned = owned
 
     @property
     def names(self) -> list[str]:
@@ -44,7 +50,16 @@ class CellDeviceSet:
         self.conveyor.stop()
 
     def outputs_safe(self) -> None:
-        self.io.safe_state()
+        try:
+            vacuum = self.io.read_inputs().vacuum
+        except Exception as err:  # cannot tell: keep the valves as they are
+            log.error("vacuum switches unreadable; valves left as they are", error=str(err))
+            vacuum = (True,) * 4
+        keep = [f"valve_{pad}" for pad, on in enumerate(vacuum, start=1) if on]
+        if keep:
+            keep.append("compressor")
+            log.warning("safe state keeps a held item held", outputs=keep)
+        self.io.safe_state(keep=keep)
 
     def set_output(self, name: str, on: bool) -> None:
         self.io.set_output(name, on)
@@ -62,6 +77,8 @@ class CellDeviceSet:
         return IoSnapshot.from_inputs(self.io.read_inputs())
 
     def close(self) -> None:
+        if not self.owned:
+            return
         for device in (self.servo, self.io, self.conveyor):
             if device is None:
                 continue

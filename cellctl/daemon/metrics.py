@@ -31,7 +31,9 @@ class Metrics:
         self.recognition_time = prom.Histogram("cellctl_recognition_seconds", "Recognition (GA) time",
                                                registry=r, buckets=(0.05, 0.1, 0.2, 0.5, 1, 2, 5))
         self.recognition_fitness = prom.Histogram("cellctl_recognition_fitness", "Best GA fitness",
-                                                  registry=r, buckets=(0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0))
+                                                  registry=r, buckets=(0.1, 0.2, 0.5, 1, 2, 5, 10, 20, 50, 100, 200, 500, 1000))
+        self.items = prom.Counter("cellctl_items", "Items finished by the cycle, by final state", ["state"],
+                                  registry=r)
         self.driver_errors = prom.Counter("cellctl_driver_errors", "Driver errors by kind and device",
                                           ["kind", "device"], registry=r)
         self.requests = prom.Counter("cellctl_api_requests", "Control API requests by command and outcome",
@@ -43,6 +45,17 @@ class Metrics:
         self.state.set(int(transition.to_state))
         self.unit_mode.set(int(transition.mode))
         self.transitions.inc()
+
+    def on_cycle_event(self, kind: str, event: dict[str, Any]) -> None:
+        """Observer of :class:`cellctl.cell.controller.CellController` (``observers``)."""
+        if kind == "item":
+            self.cycle_time.observe(event["seconds"])
+            self.items.labels(state=event["state"]).inc()
+        elif kind == "recognition":
+            self.recognition_time.observe(event["seconds"])
+            self.recognition_fitness.observe(event["fitness"])
+        elif kind == "error":
+            self.driver_error(event["error"])
 
     def request(self, cmd: str, outcome: str) -> None:
         self.requests.labels(cmd=cmd, outcome=outcome).inc()

@@ -54,6 +54,10 @@ class DaemonOptions:
     #: Connect the servo link too (off: conveyor and I/O only).
     servo: bool = True
     metrics_port: int | None = None
+    #: A simulated plant's clock rate (``cellctl sim serve --speed K``); 1 on a real cell.
+    plant_speed: float = 1.0
+    #: Seed of the recognition's GA (reproducible runs).
+    seed: int = 0
     period_s: float = 0.02
     log_level: str = "info"
 
@@ -61,8 +65,13 @@ class DaemonOptions:
 class SupervisorLoop:
     """The supervisor's periodic loop: beat the heartbeat, tick the machine."""
 
-    def __init__(self, controller: PackMLController, heartbeat: Heartbeat, period_s: float) -> None:
+    def __init__(self, controller: PackMLController, heartbeat: Heartbeat, period_s: float,
+                 alive: Any = None) -> None:
         self.controller = controller
+        #: ``alive() -> str``: "" while every thread of the cell runs, else what died
+        #: (then the loop stops beating: systemd's watchdog restarts the service).
+        self.alive = alive
+        self._dead_reported = False
         self.heartbeat = heartbeat
         self.period_s = period_s
         self._stop = threading.Event()
@@ -87,6 +96,12 @@ class SupervisorLoop:
                 self.log.warning("test hook: supervisor loop hangs until shutdown")
                 self._stop.wait()
                 return
+            dead = self.alive() if self.alive is not None else ""
+            if dead:
+                if not self._dead_reported:
+                    self.log.error("a thread of the cell died; watchdog pings stop", thread=dead)
+                    self._dead_reported = True
+                continue
             self.heartbeat.beat()
             try:
                 self.controller.tick()
@@ -101,6 +116,53 @@ def status_line(snapshot: dict[str, Any]) -> str:
     'PackML Idle (4), mode Production'
     """
     return f"PackML {snapshot['state']} ({snapshot['state_current']}), mode {snapshot['unit_mode']}"
+
+
+def has_cameras(config: Any) -> bool:
+    """True when the configuration names the model camera and the hand pair:
+    the whole cell, with the pick cycle."""
+    if config is None:
+        return False
+    devices = getattr(config.cameras, "devices", None) or {}
+    return all(name in devices for name in ("model", "left", "right"))
+
+
+def make_motion(config: Any, link: Any) -> Any:
+    """Homing and jogging on ``link`` (:class:`cellctl.daemon.motion.DaemonMotion`)."""
+    from cellctl.daemon.motion import DaemonMotion
+    from cellctl.kinematics.ik import Pa10Kinematics
+    from cellctl.motion.workspace import Workspace
+
+    kin = Pa10Kinematics(config.arm_config())
+    return DaemonMotion(link, kin, Workspace(kin))
+
+
+def start_cell(config: Any, ledger_path: Path | None, options: "DaemonOptions") -> tuple[Any, Any, Any]:
+    """Build and start the cell controller on the configured drivers.
+
+    Returns ``(cell, devices, motion)``: ``devices`` is the API's view of the
+    drivers (stops, safe outputs, forcing), ``motion`` homing and jogging.
+    Every link is proven before this returns (READY=1 follows it)."""
+    from cellctl.cell.controller import CellController
+    from cellctl.cell.devices import build_devices
+    from cellctl.daemon.devices import CellDeviceSet
+    from cellctl.errors import ConfigError
+
+    if ledger_path is None:
+        raise ConfigError("the pick cycle needs the item ledger: drop --no-ledger (or run with --no-servo)")
+    built = build_devices(config, speed=options.plant_speed)
+    cell = CellController(config, built, ledger_path=ledger_path, seed=options.seed)
+    try:
+        cell.start()  # opens and proves the servo link, the cameras and the coupler
+        built.conveyor.status()  # proves the conveyor link
+        devices = CellDeviceSet(built.conveyor, built.io, built.servo, owned=False)
+        motion = make_motion(config, built.servo)
+    except BaseException:
+        cell.close()
+        raise
+    if cell.recovered:
+        logs.get_logger("daemon").warning("items need attention after restart", items=cell.recovered)
+    return cell, devices, motion
 
 
 def load_config(path: Path | None) -> Any:
@@ -141,37 +203,49 @@ def run(options: DaemonOptions) -> int:
     signal.signal(signal.SIGUSR1, on_test_hook)
     try:
         devices = None
-        if not options.dry_run:
-            from cellctl.daemon.devices import connect_devices
-
-            devices = connect_devices(config, with_servo=options.servo)
-            closers.append(devices.close)
+        cell = None
+        motion = None
         ledger = None
         ledger_path = options.ledger_path
         if options.ledger_from_config and config is not None:
             ledger_path = config.resolve(config.cycle.ledger)
-        machine = PackMLMachine()
-        if ledger_path is not None:
-            from cellctl.ledger import Ledger, TransitionRecorder
+        if not options.dry_run and options.servo and has_cameras(config):
+            # The whole cell: the cell controller owns ledger, machine, interlocks,
+            # acting states and the pick cycle; the API drives its machine.
+            cell, devices, motion = start_cell(config, ledger_path, options)
+            closers.append(cell.close)
+            machine, ledger = cell.machine, cell.ledger
+        else:
+            if not options.dry_run:
+                from cellctl.daemon.devices import connect_devices
 
-            ledger = Ledger.open(ledger_path)
-            closers.append(ledger.close)
-            recovered = ledger.recover()
-            if recovered:
-                log.warning("items need attention after restart", items=[r.item_id for r in recovered])
-            # Commits from its own thread: no fsync inside a command or an interlock tick.
-            recorder = TransitionRecorder(ledger).start()
-            machine.add_listener(recorder)
-            closers.append(recorder.close)
+                devices = connect_devices(config, with_servo=options.servo)
+                closers.append(devices.close)
+                if devices.servo is not None:
+                    motion = make_motion(config, devices.servo)
+            machine = PackMLMachine()
+            if ledger_path is not None:
+                from cellctl.ledger import Ledger, TransitionRecorder
+
+                ledger = Ledger.open(ledger_path)
+                closers.append(ledger.close)
+                recovered = ledger.recover()
+                if recovered:
+                    log.warning("items need attention after restart", items=[r.item_id for r in recovered])
+                # Commits from its own thread: no fsync inside a command or an interlock tick.
+                recorder = TransitionRecorder(ledger).start()
+                machine.add_listener(recorder)
+                closers.append(recorder.close)
         audit = AuditLog(options.audit_path)
         closers.append(audit.close)
 
         outputs = tuple(config.io.outputs) if config is not None else None
         controller = PackMLController(machine, devices=devices, ledger=ledger, log_buffer=log_buffer,
+                                      complete_acting_states=cell is None, cell=cell, motion=motion,
                                       **({"outputs": outputs} if outputs else {}))
         closers.append(controller.close)
 
-        if devices is not None:
+        if devices is not None and cell is None:
             # A busy pure-Python thread may hold the GIL for the switch interval
             # (5 ms by default): 0.5 ms keeps the 5 ms interlock tick on time
             # (cellctl.supervisor.interlocks, "Threading model").
@@ -190,6 +264,8 @@ def run(options: DaemonOptions) -> int:
 
             metrics = Metrics()
             machine.add_listener(metrics.on_transition)
+            if cell is not None:
+                cell.observers.append(metrics.on_cycle_event)
             port = metrics.serve(options.metrics_port)
             closers.append(metrics.close)
             log.info("metrics endpoint", url=f"http://127.0.0.1:{port}/metrics")
@@ -210,7 +286,8 @@ def run(options: DaemonOptions) -> int:
         closers.append(server.close)
 
         heartbeat = Heartbeat()
-        loop = SupervisorLoop(controller, heartbeat, options.period_s)
+        loop = SupervisorLoop(controller, heartbeat, options.period_s,
+                              alive=cell.threads_alive if cell is not None else None)
         loop.start()
         closers.append(loop.stop)
 

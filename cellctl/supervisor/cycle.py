@@ -326,6 +326,13 @@ class PickCycle:
         c = self.config
         box = self.box_for(item_id)
         self._checkpoint("place")
+        # A held item may have been resumed after a stop or hold: it must still
+        # hang in the pads before the arm carries "it" to a box.
+        vacuum = self.io.read_inputs().vacuum
+        if not any(vacuum[p - 1] for p in c.pads):
+            self.ledger.mark_attention(item_id, "no suction pad holds the item any more before the place",
+                                       step="place")
+            return
         self.ledger.begin_step(item_id, "place", box=box)
         with self._step(item_id, "place"):
             self.arm.move_to_box(box)
@@ -414,6 +421,11 @@ class CycleWorker:
             thread.join(timeout_s)
             if thread.is_alive():
                 raise SupervisorError(f"cycle worker did not stop within {timeout_s} s")
+
+    @property
+    def alive(self) -> bool:
+        """True while the worker's thread runs (the daemon's watchdog gate)."""
+        return self._thread is not None and self._thread.is_alive()
 
     def __enter__(self) -> "CycleWorker":
         return self.start()

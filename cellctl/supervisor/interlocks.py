@@ -361,6 +361,11 @@ class InterlockLoop:
             if self._stop.wait(wait):
                 break
 
+    @property
+    def alive(self) -> bool:
+        """True while the loop's thread runs (the daemon's watchdog gate)."""
+        return self._thread is not None and self._thread.is_alive()
+
     def start(self) -> "InterlockLoop":
         if self._thread is not None:
             raise SupervisorError("interlock loop already started")

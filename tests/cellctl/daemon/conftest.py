@@ -86,7 +86,8 @@ class Daemon:
 
     def __init__(self, folder: Path, socket_folder: Path, *, watchdog_usec: int = 1_000_000,
                  config: Path = REPO / "config" / "cell.sim.yaml", dry_run: bool = True,
-                 extra: tuple[str, ...] = ()) -> None:
+                 extra: tuple[str, ...] = (), start_timeout_s: float = START_TIMEOUT_S,
+                 env_extra: dict[str, str] | None = None) -> None:
         self.folder = folder
         self.socket_path = socket_folder / "control.sock"
         self.audit_path = folder / "audit.jsonl"
@@ -99,6 +100,7 @@ class Daemon:
             CELLCTL_TEST_HOOKS="1",
             PYTHONUNBUFFERED="1",
         )
+        env.update(env_extra or {})
         env.pop("WATCHDOG_PID", None)
         env.pop("CELLCTL_SOCKET", None)
         self.stdout = open(folder / "daemon.log", "wb")
@@ -109,7 +111,7 @@ class Daemon:
             cwd=REPO, env=env, stdout=self.stdout, stderr=subprocess.STDOUT,
         )
         try:
-            self.ready = self.notify.wait_for("READY", "1")
+            self.ready = self.notify.wait_for("READY", "1", timeout_s=start_timeout_s)
         except AssertionError:
             self.stop()
             raise AssertionError(f"daemon not ready; its output:\n{self.log_text()}") from None
@@ -179,3 +181,30 @@ def shared_daemon(tmp_path_factory):
     yield running
     running.stop()
     shutil.rmtree(folder, ignore_errors=True)
+
+
+class SimCell:
+    """``cellctl sim serve`` (its own process) and a cell file for a daemon that
+    reaches every simulated device over the real protocols
+    (:func:`sim_backends.run.daemon_config`).  ``speed``: the plant's clock rate;
+    pass ``--plant-speed`` with the same value to the daemon."""
+
+    def __init__(self, folder: Path, *, speed: float = 1.0, seed: int = 0, **run_options) -> None:
+        from sim_backends.run import RunOptions, SimProcess, daemon_config, run_config
+
+        folder.mkdir(parents=True, exist_ok=True)
+        options = RunOptions(config=REPO / "config" / "cell.sim.yaml", speed=speed, seed=seed, **run_options)
+        self.speed = speed
+        self.run_config = run_config(options, folder)
+        self.sim = SimProcess(self.run_config, speed, folder / "sim-serve.log")
+        self.urls = self.sim.urls
+        self.config = daemon_config(self.run_config, self.sim.urls, folder)
+
+    def daemon(self, folder: Path, socket_folder: Path, *, extra: tuple[str, ...] = (), **kwargs) -> Daemon:
+        """The daemon hosting the whole cell on this simulator."""
+        folder.mkdir(parents=True, exist_ok=True)
+        return Daemon(folder, socket_folder, config=self.config, dry_run=False,
+                      extra=("--plant-speed", repr(self.speed), *extra), start_timeout_s=120.0, **kwargs)
+
+    def close(self) -> None:
+        self.sim.close()
