@@ -41,3 +41,23 @@ def test_first_wrong_key_is_named(tmp_path, mutate, expected):
     with pytest.raises(ConfigError) as info:
         load_cell_config(_write(tmp_path, data))
     assert expected in str(info.value)
+
+
+def test_real_cell_example_is_a_valid_config_for_real_backends():
+    example = REPO / "config" / "cell.example.yaml"
+    config = load_cell_config(example)
+    assert config.conveyor.backend == "modbus-rtu" and config.io.backend == "modbus-tcp"
+    assert config.servo.backend == "canopen"
+    assert {d.backend for d in config.cameras.devices.values()} == {"opencv"}
+    assert config.sim is None or not config.sim  # nothing simulated
+    # A held item stays held when the controller dies (the coupler's watchdog state).
+    assert all(config.io.safe_state[f"valve_{pad}"] for pad in (1, 2, 3, 4))
+    assert 0 < config.cycle.arm_speed_fraction < 1
+
+
+@pytest.mark.parametrize("value", [0, 1.5, -0.1])
+def test_arm_speed_fraction_out_of_range_is_named(tmp_path, value):
+    data = yaml.safe_load(SIM.read_text())
+    data["cycle"]["arm_speed_fraction"] = value
+    with pytest.raises(ConfigError, match="cycle.arm_speed_fraction"):
+        load_cell_config(_write(tmp_path, data))
