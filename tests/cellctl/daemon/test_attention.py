@@ -1,0 +1,110 @@
+"""The operator's attention list (cellctl.daemon.attention.findings_for) and
+the service pieces around the whole cell: the supervisor loop's watchdog gate
+on the cell's threads, and a safe state that keeps a held item held."""
+
+from __future__ import annotations
+
+import time
+from types import SimpleNamespace
+
+import pytest
+
+from cellctl.daemon.attention import MAX_ITEMS_LISTED, findings_for
+from cellctl.daemon.devices import CellDeviceSet
+from cellctl.daemon.notify import Heartbeat
+from cellctl.daemon.service import SupervisorLoop
+
+HEALTHY = {"estop_healthy": True, "door_closed": True, "air_pressure_ok": True, "vacuum": [False] * 4}
+
+
+def _inputs(**changes):
+    return {**HEALTHY, **changes}
+
+
+def test_a_healthy_running_cell_needs_nothing():
+    assert findings_for(state="Execute", inputs=HEALTHY) == []
+
+
+@pytest.mark.parametrize("inputs, state, what, do", [
+    (_inputs(door_closed=False), "Aborted", "door is open", "reset button"),
+    (_inputs(air_pressure_ok=False), "Suspended", "air pressure is low", "resumes by itself"),
+    (_inputs(vacuum=[True, True, False, False]), "Stopped", "pad(s) 1, 2 hold something", "cellctl resolve"),
+])
+def test_each_input_fault_says_what_and_what_to_do(inputs, state, what, do):
+    findings = findings_for(state=state, inputs=inputs)
+    assert any(what in f["what"] and do in f["do"] for f in findings), findings
+
+
+def test_a_cycle_failure_names_the_error_and_the_restart():
+    findings = findings_for(state="Aborted", stop_reason="joint move stopped", stop_source="cycle", inputs=HEALTHY,
+                            cycle_error="joint S1 faulted: following error too large")
+    assert findings[0]["what"].startswith("The pick cycle failed") and "following error" in findings[0]["what"]
+    assert "cellctl clear" in findings[0]["do"]
+
+
+def test_a_safety_abort_after_the_chain_closed_asks_for_the_reset_button():
+    findings = findings_for(state="Aborted", stop_reason="E-stop chain open", stop_source="interlock", inputs=HEALTHY)
+    assert len(findings) == 1 and "reset button" in findings[0]["do"]
+
+
+def test_drive_faults_and_items_are_listed_with_where_to_look():
+    flagged = [{"item_id": f"item-{n}", "attention": {"step": "place", "reason": "place failed: timeout"}}
+               for n in range(MAX_ITEMS_LISTED + 2)]
+    findings = findings_for(state="Aborted", inputs=HEALTHY, drive_faults={"E1": "0x8611 following error too large"},
+                            flagged_items=flagged)
+    assert any("Drive E1" in f["what"] and "cellctl reset" in f["do"] for f in findings)
+    items = [f for f in findings if f["what"].startswith("Item ")]
+    assert len(items) == MAX_ITEMS_LISTED and "box" in items[0]["do"] and "cellctl resolve item-0" in items[0]["do"]
+    assert findings[-1]["what"] == "2 more items need attention."
+
+
+def test_a_held_item_of_the_ledger_is_carried_on_or_looked_for():
+    held = findings_for(state="Stopped", inputs=_inputs(vacuum=[True] * 4), held_item="item-7")
+    assert held == [{"what": "Item item-7 is held by the suction pads.",
+                     "do": "`cellctl reset` and `cellctl start` carry it on into its box."}]
+    gone = findings_for(state="Stopped", inputs=HEALTHY, held_item="item-7")
+    assert "no vacuum switch reports it" in gone[0]["what"]
+
+
+def test_an_unanswering_coupler_is_a_finding():
+    findings = findings_for(state="Aborted", io_error="io[tcp://10.0.0.2:502]: no reply within 0.3 s")
+    assert "does not answer" in findings[0]["what"] and "cable" in findings[0]["do"]
+
+
+def test_the_loop_stops_beating_when_a_thread_of_the_cell_dies():
+    dead = {"thread": ""}
+    heartbeat = Heartbeat()
+    controller = SimpleNamespace(tick=lambda: None)
+    loop = SupervisorLoop(controller, heartbeat, 0.01, alive=lambda: dead["thread"])
+    loop.start()
+    try:
+        time.sleep(0.1)
+        assert heartbeat.age_s() < 0.1
+        dead["thread"] = "cycle"
+        time.sleep(0.3)
+        assert heartbeat.age_s() >= 0.25
+    finally:
+        loop.stop()
+
+
+class _Coupler:
+    """The two calls of DigitalIO that the safe state uses (a unit test of the rule)."""
+
+    def __init__(self, vacuum):
+        self.vacuum = vacuum
+        self.kept = None
+
+    def read_inputs(self):
+        return SimpleNamespace(vacuum=self.vacuum)
+
+    def safe_state(self, *, keep=()):
+        self.kept = list(keep)
+
+
+def test_the_safe_state_keeps_a_held_item_held():
+    coupler = _Coupler((True, True, False, True))
+    CellDeviceSet(None, coupler, None).outputs_safe()
+    assert coupler.kept == ["valve_1", "valve_2", "valve_4", "compressor"]
+    empty = _Coupler((False,) * 4)
+    CellDeviceSet(None, empty, None).outputs_safe()
+    assert empty.kept == []
