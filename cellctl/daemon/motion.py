@@ -139,10 +139,11 @@ class DaemonMotion:
             if self._jog_joint is None:
                 self._refuse_if_busy(f"jog of {name}")
             if self._jog_joint is not None and self._jog_stopping():
-                # The deadman or a jog stop is already decelerating the arm: start anew once at rest.
-                self._wait_jog_end()
-            first = self._jog_joint is None
-            if first:
+                # The deadman or a jog stop ended this jog (the arm is decelerating): a late
+                # keep-alive does not revive it; the operator starts a new jog once at rest.
+                why = self.jogger.stop_reason or "jog stop requested"
+                raise SupervisorError(f"the jog of {name} is stopping ({why}); jog again once the arm is at rest")
+            if self._jog_joint is None:
                 self._aborted.clear()
             self.jogger.jog_joint(name, fraction)
             self._jog_joint = name
@@ -155,12 +156,15 @@ class DaemonMotion:
         with self._lock:
             if self._jog_joint is None:
                 return
-            try:
-                self.jogger.stop(JOG_STOP_TIMEOUT_S)
-            except MotionError as err:
+        # Not under the lock: status() must answer while the arm decelerates.
+        try:
+            self.jogger.stop(JOG_STOP_TIMEOUT_S)
+        except MotionError as err:
+            with self._lock:
                 self._error = str(err)
-                raise
-            finally:
+            raise
+        finally:
+            with self._lock:
                 self._end_jog()
 
     def abort(self) -> None:
@@ -268,20 +272,12 @@ class DaemonMotion:
         if self._worker_alive():
             raise SupervisorError(f"{what} refused: {self._running} is running; wait for it or abort it")
         if self._jog_joint is not None:
-            raise SupervisorError(f"{what} refused: the jog of {self._jog_joint} runs; stop it first (cellctl jog stop)")
+            raise SupervisorError(f"{what} refused: the jog of {self._jog_joint} runs; "
+                                  "stop it first (cellctl jog stop)")
 
     def _jog_stopping(self) -> bool:
         jog = self.jogger._jog  # the Jogger's running jog (its deadman sets ``stopping``)
         return jog is not None and bool(jog.stopping)
-
-    def _wait_jog_end(self) -> None:
-        try:
-            self.jogger.wait(JOG_STOP_TIMEOUT_S)
-        except MotionError as err:
-            self._error = str(err)
-            raise
-        finally:
-            self._end_jog()
 
     def _reap_jog(self) -> None:
         """A jog that ended by itself (deadman, safe range, stream error): collect how. Lock held."""
