@@ -129,9 +129,10 @@ def render(report: dict, command: str) -> str:
     ]
     for row in fault_matrix(faults):
         path = next(iter(row["paths"]), "")
+        operator = "planned" if row["planned"] else f"{row['operator']}/{row['count']}"
         lines.append(f"| {row['kind']} | {row['step']} | {row['count']} | {_short(EXPECTED.get(row['kind'], ''))} | "
                      f"{_cell(row['outcomes'])} | {path} | {_cell(row['items'])} | "
-                     f"{'planned' if row['planned'] else f'{row['operator']}/{row['count']}'} |")
+                     f"{operator} |")
     lines += ["", "Expected outcomes in full:", ""]
     for kind in FAULT_KINDS:
         lines.append(f"* `{kind}`: {EXPECTED.get(kind, '')}.")

@@ -21,6 +21,10 @@ either process but the sockets and the ledger file, read-only):
   latches), the item taken off the pads or the belt (``DELETE /items/<id>``)
   when the ledger flags it, outputs forced off in Manual mode, Production,
   Reset, Start.
+* workaround, counted as ``operator_refed_unseen_arrivals``: an item that an
+  abort during the arrival run leaves standing in the model station's
+  photo-eye beam has no ledger record and is never seen (the arrival waits for
+  a rising edge), so the operator puts it back at the belt's entry;
 * box sets: the plant has 12 boxes and the cell no box-exchange command yet,
   so every 12 items the operator ships the boxes: a controlled stop of the
   daemon, the boxed items taken out of the plant, a new daemon on a new
@@ -69,6 +73,8 @@ from sim_backends.soak.schedule import PlannedFault, plan_faults
 
 log = get_logger("sim.soak")
 
+MODEL_EYE_Y_MM = -900.0  # the model station's photo-eye (sim_backends.plant.belt)
+EYE_WINDOW_MM = 140.0  # an item's centre this close to the beam blocks it (the largest cloths: 130 mm half extent)
 BOX_SET = 12  # the plant's rack (sim_backends.plant.items.BOX_COUNT)
 FINAL = ("placed", "rejected", "needs_attention")
 REST_STATES = ("Stopped", "Aborted", "Held", "Suspended", "Idle", "Complete")
@@ -266,6 +272,7 @@ class Soak:
         self.box_changes = 0
         self.interventions = 0
         self.spontaneous = 0
+        self.refed = 0
         self.last_settled: tuple[dict[str, Any], float] | None = None
         self.active: ActiveFault | None = None
         self.next_fault = 0
@@ -563,6 +570,13 @@ class Soak:
         if self.active is not None:
             self.observe_fault()
             return
+        pending = self.plan[self.next_fault] if self.next_fault < len(self.plan) else None
+        if (pending is not None and pending.kind == "vacuum_leak" and self.state() == "Execute"
+                and self.progress_value() >= pending.at_progress and current_item(self.records)[1] == "place"):
+            self.next_fault += 1  # the carry it waited for: at once, even while the feeder waits
+            item_id, step = current_item(self.records)
+            self.fire(pending, item_id, step)
+            return
         if self.next_fault >= len(self.plan) or self.state() != "Execute":
             return
         planned = self.plan[self.next_fault]
@@ -571,16 +585,22 @@ class Soak:
         if progress < planned.at_progress and not all_through:
             return
         item_id, step = current_item(self.records)
-        if (planned.kind == "vacuum_leak" and step != "place" and progress < planned.at_progress + 1.5
-                and not all_through):
-            return  # "a vacuum leak while carrying": wait for the next carry
+        if planned.kind == "vacuum_leak" and step != "place" and not all_through:
+            # "A vacuum leak while carrying": it waits for the next carry; a later
+            # fault that is due already goes first.
+            later = next((j for j in range(self.next_fault + 1, len(self.plan))
+                          if self.plan[j].kind != "vacuum_leak" and self.plan[j].at_progress <= progress), None)
+            if later is None or progress < planned.at_progress + 2.0:
+                return  # the others wait up to two items for the carry
+            self.plan[self.next_fault], self.plan[later] = self.plan[later], self.plan[self.next_fault]
+            planned = self.plan[self.next_fault]
         self.next_fault += 1
         self.fire(planned, item_id, step)
 
     def fire(self, planned: PlannedFault, item_id: str | None, step: str) -> None:
         record = {**planned.as_dict(), "fired_plant_s": round(self.plant_s() - self.t0_plant, 2),
                   "fired_real_s": round(time.monotonic() - self.started_real, 1), "item": item_id, "step": step,
-                  "plant_item": self.plant_id_of(item_id), "state_before": self.state(),
+                  "plant_item": self.plant_id_of(item_id) or self.arriving_item(), "state_before": self.state(),
                   "state_path": [self.state()], "outcome": None, "operator": []}
         kind = planned.kind
         if kind in PLANT_KINDS:
@@ -606,6 +626,13 @@ class Soak:
         self.daemon_restarts += 1
         if self.active is not None:
             self.active.record["state_path"].append(self.state())
+
+    def arriving_item(self) -> str | None:
+        """The fed item on the belt that has no ledger record yet (the one arriving)."""
+        matched = set(self.match.values())
+        plant = {i["id"]: i["state"] for i in self.truth.get("items", [])}
+        return next((f.plant_id for f in self.shift_items()
+                     if f.plant_id not in matched and plant.get(f.plant_id) == "on_belt"), None)
 
     def plant_id_of(self, item_id: str | None) -> str | None:
         return self.match.get(item_id) if item_id is not None else None
@@ -815,6 +842,18 @@ class Soak:
         for plant_id in held + sorted(p for p in flagged if plant.get(p, {}).get("state") == "on_belt"):
             self.sim.delete(f"/items/{plant_id}")
             actions.append(f"took {plant_id} ({plant[plant_id]['state']}) away")
+        # Workaround (counted, see the module docstring): an item the ledger has no
+        # record of, left standing in the model station's photo-eye beam by an abort
+        # during the arrival run, is never seen again (the arrival waits for a rising
+        # edge); the operator puts it back at the entry so that it arrives again.
+        matched = set(self.match.values())
+        for fed in self.shift_items():
+            item = plant.get(fed.plant_id)
+            if (item is not None and item["state"] == "on_belt" and fed.plant_id not in matched
+                    and abs(item["y_mm"] - MODEL_EYE_Y_MM) <= EYE_WINDOW_MM):
+                self.sim.post(f"/items/{fed.plant_id}", {"y_mm": ENTRY_Y_MM})
+                self.refed += 1
+                actions.append(f"put {fed.plant_id} (unrecorded, in the model station's photo-eye beam) back at the entry")
         if held:
             self.safe_command("mode", 0.0, mode="maintenance")
             for pad in (1, 2, 3, 4):
@@ -883,9 +922,9 @@ class Soak:
         from sim_backends.soak.accounting import classify
 
         items, extra = self.item_reports()
-        outcome_of = {i["ledger_id"]: classify(i)[0] for i in items if i["ledger_id"]}
+        outcome_of = {i["plant_id"]: classify(i)[0] for i in items}
         for fault in self.faults:
-            fault["item_outcome"] = outcome_of.get(fault.get("item")) if fault.get("item") else None
+            fault["item_outcome"] = outcome_of.get(fault.get("plant_item")) if fault.get("plant_item") else None
         truth_safety = self.truth.get("safety") or {
             "motion_while_estop_open": self.truth.get("motion_while_estop_open", 0)}
         run = {
@@ -893,6 +932,7 @@ class Soak:
             "items_planned": self.profile.items, "faults_planned": len(self.plan),
             "operator_interventions": self.interventions, "daemon_restarts": self.daemon_restarts,
             "interventions_without_fault": self.spontaneous,
+            "operator_refed_unseen_arrivals": self.refed,
             "box_changes": self.box_changes,
             "plant_time_s": round(self.plant_s() - self.t0_plant, 1),
             "real_time_s": round(time.monotonic() - self.started_real, 1),
