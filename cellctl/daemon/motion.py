@@ -75,6 +75,7 @@ class DaemonMotion:
         self._jog_joint: str | None = None
         self._jog_detail = ""
         self._error = ""
+        self._homing_error = ""
         self._aborted = threading.Event()
         self._joints_deg = {name: 0.0 for name in self.arm.joint_names}
         self._closed = False
@@ -179,6 +180,9 @@ class DaemonMotion:
 
     # --------------------------------------------------------------- status
     def status(self) -> dict[str, Any]:
+        """``homed`` and ``joints_deg`` per joint, ``motion`` (idle | homing | jogging | moving),
+        ``motion_detail`` (what runs, in words), ``motion_error`` (the last manual motion's
+        failure, '' once one succeeds) and ``homing_error`` (the last homing's failure only)."""
         with self._lock:
             self._reap_jog()
             if self._worker_alive():
@@ -187,7 +191,7 @@ class DaemonMotion:
                 kind, detail = "jogging", self._jog_detail
             else:
                 kind, detail = "idle", ""
-            error = self._error
+            error, homing_error = self._error, self._homing_error
         states = self.link.states()
         homed = {name: bool(states[name].homed) if name in states else False for name in self.arm.joint_names}
         try:
@@ -198,7 +202,7 @@ class DaemonMotion:
             self._joints_deg = {name: round(math.degrees(float(q)), 4)
                                 for name, q in zip(self.arm.joint_names, positions)}
         return {"homed": homed, "joints_deg": dict(self._joints_deg), "motion": kind,
-                "motion_detail": detail, "motion_error": error}
+                "motion_detail": detail, "motion_error": error, "homing_error": homing_error}
 
     def close(self) -> None:
         """Stop what runs (a jog under control, homing or a step by abort) and join the worker."""
@@ -243,6 +247,8 @@ class DaemonMotion:
             ok, reason = False, f"internal error in {what}: {type(err).__name__}: {err}"
         with self._lock:
             self._error = "" if ok else reason
+            if self._kind == "homing":
+                self._homing_error = "" if ok else reason
             self._kind, self._running = "idle", ""
         (log.info if ok else log.warning)("manual motion finished", motion=what, ok=ok, reason=reason)
         try:

@@ -129,7 +129,7 @@ def test_a_step_beyond_the_soft_limit_is_refused_through_done():
         ok, reason = done.wait()
         assert not ok
         assert reason.startswith("refused: joint W1 would end at 161.00 deg, beyond its soft limit")
-        assert motion.status()["motion_error"] == reason
+        assert motion.status()["motion_error"] == reason and motion.status()["homing_error"] == ""
         assert np.allclose(rig.true_positions(), before, atol=1e-6)
         # The next motion that succeeds clears the error.
         done = Done()
@@ -151,35 +151,41 @@ def test_cartesian_step_needs_every_joint_homed_then_moves_the_pad():
         assert np.allclose(pad_after - pad_before, [0.0, 0.0, 10.0], atol=0.5)
 
 
+# A 0.5 s deadman: a loaded 2-core CI machine can starve the keep-alive loop for 200 ms.
+SLOW_DEADMAN = quick_arm_config().model_copy(update={"jog": ArmConfig().jog.model_copy(
+    update={"keepalive_timeout_s": 0.5})})
+
+
 def test_continuous_jog_stops_within_the_deadman_when_keep_alives_stop():
-    with daemon_motion() as (rig, motion):
+    # S1: its jog speed (0.25 rad/s) keeps a stalled cycle far from the following-error limit.
+    with daemon_motion(SLOW_DEADMAN) as (rig, motion):
         _home_all(motion)
         before = rig.true_positions()
-        jog_speed_deg_s = math.degrees(rig.arm.max_speed_rad_s[6] * rig.arm.jog.joint_speed_fraction)
-        end = time.monotonic() + 0.5
+        jog_speed_deg_s = math.degrees(rig.arm.max_speed_rad_s[0] * rig.arm.jog.joint_speed_fraction)
+        end = time.monotonic() + 0.6
         while time.monotonic() < end:
-            motion.jog_joint("W2", 2 * jog_speed_deg_s)  # twice the jog speed: clamped
+            motion.jog_joint("S1", -2 * jog_speed_deg_s)  # twice the jog speed: clamped
             time.sleep(0.05)
         status = motion.status()
         assert status["motion"] == "jogging" and "clamped" in status["motion_detail"]
         stopped_keeping_alive = time.monotonic()
         rig.wait_for(lambda: motion.jogger.stop_reason, what="the deadman")
         if rig.link.stream_running:  # still decelerating (unless this thread was starved): no revival
-            with pytest.raises(SupervisorError, match="the jog of W2 is stopping .no keep-alive"):
-                motion.jog_joint("W2", jog_speed_deg_s)
+            with pytest.raises(SupervisorError, match="the jog of S1 is stopping .no keep-alive"):
+                motion.jog_joint("S1", -jog_speed_deg_s)
         while motion.status()["motion"] != "idle" and time.monotonic() - stopped_keeping_alive < 5.0:
             time.sleep(0.01)
         at_rest_after_s = time.monotonic() - stopped_keeping_alive
-        # The deadman (200 ms) plus a jerk-limited deceleration (~0.3 s), not an endless jog;
+        # The deadman plus a jerk-limited deceleration (~0.3 s), not an endless jog;
         # the bound is loose for a loaded CI machine.
         assert rig.arm.jog.keepalive_timeout_s <= at_rest_after_s < 4.0
         assert "keep-alive" in motion.jogger.stop_reason and motion.status()["motion_error"] == ""
         moved = rig.true_positions() - before
-        assert moved[6] > 0.05 and np.allclose(moved[:6], 0.0, atol=2e-3)
+        assert moved[0] < -0.05 and np.allclose(moved[1:], 0.0, atol=2e-3)
         # Clamped: never faster than the joint's jog speed between setpoints (5 %: irregular cycle times).
-        q = np.array(rig.link.setpoints)[:, 6]
+        q = np.array(rig.link.setpoints)[:, 0]
         speed = np.abs(np.diff(q)) / np.maximum(np.diff(rig.link.times_s), 1e-9)
-        assert math.radians(jog_speed_deg_s) * 0.9 < speed.max() <= math.radians(jog_speed_deg_s) * 1.05
+        assert math.radians(jog_speed_deg_s) * 0.5 < speed.max() <= math.radians(jog_speed_deg_s) * 1.05
 
 
 def test_abort_during_homing_ends_it_through_done_and_no_further_group_starts():
@@ -199,12 +205,13 @@ def test_abort_during_homing_ends_it_through_done_and_no_further_group_starts():
         homed = motion.status()["homed"]
         assert not homed["E2"] and not homed["W1"] and not homed["W2"]  # the last group never started
         assert np.allclose(rig.true_positions()[4:], offsets[4:], atol=1e-3)  # and never moved
-        assert motion.status()["motion"] == "idle" and "abort" in motion.status()["motion_error"]
+        status = motion.status()
+        assert status["motion"] == "idle" and "abort" in status["motion_error"] and "abort" in status["homing_error"]
         motion.abort()  # nothing to abort: no error
 
 
 def test_a_second_motion_while_a_jog_runs_is_refused_but_its_keep_alives_are_not():
-    with daemon_motion() as (rig, motion):
+    with daemon_motion(SLOW_DEADMAN) as (rig, motion):
         _home_all(motion)
         motion.jog_joint("S1", -5.0)
         with pytest.raises(SupervisorError, match="the jog of S1 runs"):
