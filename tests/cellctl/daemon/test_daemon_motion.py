@@ -6,7 +6,8 @@ continuous jog with keep-alives, and the refusal in Production mode.
 The cell file is config/cell.sim.yaml with absolute encoders on every joint:
 homing reads the position (nothing moves), so the arm stays at the sim's
 observation pose and the test stays short (switch homing at 0.1 rad/s takes
-about 45 s; tests/cellctl/motion/test_homing.py covers it)."""
+about 45 s; tests/cellctl/motion/test_homing.py covers it), and a 0.5 s jog
+deadman (tests/cellctl/daemon/test_motion.py checks the deadman itself)."""
 
 from __future__ import annotations
 
@@ -34,6 +35,8 @@ def absolute_encoder_cell(folder: Path) -> Path:
     arm = yaml.safe_load((config_dir / cell["arm_file"]).read_text())
     for joint in arm["joints"]:
         joint.update(absolute_encoder=True, home_timeout_s=10.0)
+    # A loaded 2-core CI machine can starve the CLI's 0.1 s keep-alives past the 200 ms deadman.
+    arm["jog"] = {**(arm.get("jog") or {}), "keepalive_timeout_s": 0.5}
     arm_path = folder / "arm.absolute.yaml"
     arm_path.write_text(yaml.safe_dump(arm, sort_keys=False))
     cell["arm_file"] = str(arm_path)
