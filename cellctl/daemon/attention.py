@@ -35,7 +35,7 @@ SAFETY_WORDS = ("E-stop", "door", "safety")
 def findings_for(*, state: str, stop_reason: str = "", stop_source: str = "", inputs: dict[str, Any] | None = None,
                  io_error: str = "", drive_faults: dict[str, str] | None = None,
                  flagged_items: Iterable[dict[str, Any]] = (), held_item: str | None = None,
-                 cycle_error: str = "", homing_error: str = "") -> list[dict[str, str]]:
+                 cycle_error: str = "", homing_error: str = "", compressor_on: bool = True) -> list[dict[str, str]]:
     """The findings for one snapshot of the cell (pure, for tests and docs)."""
     out: list[dict[str, str]] = []
 
@@ -52,7 +52,8 @@ def findings_for(*, state: str, stop_reason: str = "", stop_source: str = "", in
                 "Make sure the cell is safe, release the E-stop, " + ACKNOWLEDGE + ".")
         if not inputs.get("door_closed", True):
             add("The cell door is open.", "Close the door when nobody is inside, " + ACKNOWLEDGE + ".")
-        if not inputs.get("air_pressure_ok", True):
+        # With the compressor off (Stopped, before Reset) low pressure is expected.
+        if not inputs.get("air_pressure_ok", True) and compressor_on:
             add("The air pressure is low (pressure switch open).",
                 "Check the compressor and the air supply. The cell waits in Suspended and resumes by itself "
                 "once the pressure has been back for a few seconds.")
@@ -123,9 +124,12 @@ def operator_attention(controller: Any) -> list[dict[str, str]]:
     last = getattr(controller, "last_stop", None)
     inputs = None
     io_error = ""
+    compressor_on = True
     if controller.devices is not None:
         try:
-            inputs = controller.devices.read_io().get("inputs")
+            io = controller.devices.read_io()
+            inputs = io.get("inputs")
+            compressor_on = bool((io.get("outputs") or {}).get("compressor", True))
         except Exception as err:  # a DriverError: the coupler is the finding
             io_error = str(err)
     drive_faults: dict[str, str] = {}
@@ -148,7 +152,8 @@ def operator_attention(controller: Any) -> list[dict[str, str]]:
     homing_error = ""
     motion = getattr(controller, "motion", None)
     if motion is not None:
-        homing_error = motion.status().get("motion_error", "") or ""
+        homing_error = motion.status().get("homing_error", "") or ""
     return findings_for(state=state, stop_reason=last.reason if last else "", stop_source=last.source if last else "",
                         inputs=inputs, io_error=io_error, drive_faults=drive_faults, flagged_items=flagged,
-                        held_item=held_item, cycle_error=cycle_error, homing_error=homing_error)
+                        held_item=held_item, cycle_error=cycle_error, homing_error=homing_error,
+                        compressor_on=compressor_on)

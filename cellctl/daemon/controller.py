@@ -218,6 +218,8 @@ class PackMLController:
         if name == "mode":
             return self._mode(args["mode"])
         cmd = Command.parse(name)
+        if cmd not in (Command.STOP, Command.ABORT):
+            self._refuse_during_manual_motion(cmd.title)
         serial = next(self._serials)
         with self._lock:
             sequence = self.machine.sequence
@@ -362,7 +364,17 @@ class PackMLController:
 
     # -- internals -----------------------------------------------------------
 
+    def _refuse_during_manual_motion(self, what: str) -> None:
+        """The cycle and a manual motion would both stream to the drives."""
+        if self.motion is None:
+            return
+        activity = self.motion.status().get("motion", "idle")
+        if activity != "idle":
+            raise SupervisorError(f"{what} refused while manual motion runs ({activity}); "
+                                  "wait for it, `cellctl jog stop`, or `cellctl estop`")
+
     def _mode(self, mode: str) -> int:
+        self._refuse_during_manual_motion(f"mode {mode}")
         self.machine.set_mode(UnitMode.parse(mode), source="api")
         return self._immediate(f"mode {mode}")
 
@@ -428,7 +440,7 @@ class PackMLController:
     def _on_transition(self, transition: Transition) -> None:
         if transition.to_state in (State.ABORTING, State.STOPPING, State.HOLDING, State.SUSPENDING):
             self.last_stop = transition
-            if transition.to_state is State.ABORTING and self.motion is not None:
+            if transition.to_state in (State.ABORTING, State.STOPPING) and self.motion is not None:
                 try:
                     self.motion.abort()
                 except Exception as err:

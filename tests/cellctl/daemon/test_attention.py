@@ -35,6 +35,10 @@ def test_each_input_fault_says_what_and_what_to_do(inputs, state, what, do):
     assert any(what in f["what"] and do in f["do"] for f in findings), findings
 
 
+def test_low_pressure_with_the_compressor_off_is_expected():
+    assert findings_for(state="Stopped", inputs=_inputs(air_pressure_ok=False), compressor_on=False) == []
+
+
 def test_a_cycle_failure_names_the_error_and_the_restart():
     findings = findings_for(state="Aborted", stop_reason="joint move stopped", stop_source="cycle", inputs=HEALTHY,
                             cycle_error="joint S1 faulted: following error too large")
@@ -108,3 +112,39 @@ def test_the_safe_state_keeps_a_held_item_held():
     empty = _Coupler((False,) * 4)
     CellDeviceSet(None, empty, None).outputs_safe()
     assert empty.kept == []
+
+
+class _BusyMotion:
+    """A ManualMotion that is homing (the refusal rule; the motion itself is tested in test_motion)."""
+
+    def __init__(self):
+        self.aborted = 0
+
+    def status(self):
+        return {"motion": "homing"}
+
+    def abort(self):
+        self.aborted += 1
+
+    def close(self):
+        pass
+
+
+def test_commands_and_mode_changes_wait_for_manual_motion_but_stop_and_abort_do_not():
+    from cellctl.daemon.controller import PackMLController
+    from cellctl.errors import SupervisorError
+    from cellctl.supervisor.packml import PackMLMachine, State, UnitMode
+
+    machine = PackMLMachine(initial=State.STOPPED, mode=UnitMode.MAINTENANCE)
+    motion = _BusyMotion()
+    controller = PackMLController(machine, motion=motion)
+    try:
+        with pytest.raises(SupervisorError, match="refused while manual motion runs \\(homing\\)"):
+            controller.command("reset")
+        with pytest.raises(SupervisorError, match="mode production refused while manual motion runs"):
+            controller.command("mode", mode="production")
+        assert machine.state is State.STOPPED and machine.mode is UnitMode.MAINTENANCE
+        controller.command("abort")
+        assert motion.aborted == 1  # Aborting cancels the manual motion
+    finally:
+        controller.close()
