@@ -46,6 +46,7 @@ import sys
 import tempfile
 import threading
 import time
+import urllib.error
 from collections import deque
 from dataclasses import dataclass, field
 from datetime import datetime
@@ -318,7 +319,11 @@ class Soak:
         return f"[{self.finals():>{len(str(self.profile.items))}}/{self.profile.items}]"
 
     def state(self) -> str:
-        return (self.status or {}).get("state", "down")
+        """The machine's state; "down" when the daemon process is gone, "unreachable"
+        when it lives but did not answer in time (a loaded machine)."""
+        if self.status is not None:
+            return self.status.get("state", "unreachable")
+        return "unreachable" if self.daemon is not None and self.daemon.alive() else "down"
 
     # -- run -------------------------------------------------------------------
 
@@ -424,9 +429,28 @@ class Soak:
 
     # -- one period -------------------------------------------------------------
 
+    def sim_call(self, method: str, path: str, body: dict[str, Any] | None = None) -> Any:
+        """A frame-server request, retried: on a loaded machine a reply can take
+        longer than the client's timeout (the server renders frames meanwhile)."""
+        for attempt in range(4):
+            try:
+                if method == "GET":
+                    return self.sim.get(path, timeout_s=15.0)
+                if method == "DELETE":
+                    return self.sim.delete(path, timeout_s=15.0)
+                return self.sim.post(path, body or {}, timeout_s=15.0)
+            except urllib.error.HTTPError:
+                raise  # the server answered: a refusal, not a stall
+            except OSError as err:  # TimeoutError, URLError, a reset connection
+                if attempt == 3 or self.sim.process.poll() is not None:
+                    raise
+                log.warning("soak_sim_retry", path=path, error=str(err))
+                time.sleep(1.0)
+        return None
+
     def observe(self) -> None:
         """Truth and ledger now; new ledger records matched to plant items."""
-        self.truth = self.sim.truth()
+        self.truth = self.sim_call("GET", "/truth")
         self.track.append((time.time(), {i["id"]: (i["state"], float(i["y_mm"])) for i in self.truth.get("items", [])}))
         self.records = read_ledger(self.ledger_path())
         self.match_arrivals()
@@ -514,8 +538,12 @@ class Soak:
 
     def feed(self) -> None:
         truth_items = {i["id"]: i for i in self.truth.get("items", [])}
-        if self._pending_feed is not None and self._pending_feed["id"] in truth_items:
-            self._pending_feed = None  # the server took it although its reply was lost
+        if self._pending_feed is not None:
+            if self._pending_feed["id"] in truth_items:
+                self._pending_feed = None  # the server took it although its reply was lost
+            else:
+                self.sim.post("/items", self._pending_feed, timeout_s=15.0)
+                self._pending_feed = None
         on_belt = [i for i in truth_items.values() if i["state"] == "on_belt"]
         in_shift = len(self.shift_items())
         if (self._pending_feed is None and len(self.fed) < self.profile.items and in_shift < BOX_SET
@@ -529,8 +557,13 @@ class Soak:
                     "theta_deg": float(self.rng.uniform(-15, 15))}
             self._pending_feed = spec
             self.fed.append(Fed(number, spec["id"], cloth, self.shift, "reject" if wrong else "box"))
-            self.sim.post("/items", spec)
-            self._pending_feed = None
+            try:
+                self.sim.post("/items", spec, timeout_s=15.0)
+                self._pending_feed = None
+            except urllib.error.HTTPError:
+                raise
+            except OSError as err:  # stalled: the next period's truth tells whether it was taken
+                log.warning("soak_feed_stalled", item=spec["id"], error=str(err))
         # Slip (and the wrong-item swap) once the item's model photo is taken (as sim run's feeder).
         for record in self.records:
             item = self.fed_of(record)
@@ -546,7 +579,7 @@ class Soak:
             if item.expected == "reject":
                 change["cloth"] = (item.cloth + CLOTHS // 2) % CLOTHS
             try:
-                self.sim.post(f"/items/{item.plant_id}", change)
+                self.sim_call("POST", f"/items/{item.plant_id}", change)
             except OSError as err:  # 400: it left the belt meanwhile
                 log.info("slip_refused", item=item.plant_id, error=str(err))
 
@@ -604,7 +637,7 @@ class Soak:
                   "state_path": [self.state()], "outcome": None, "operator": []}
         kind = planned.kind
         if kind in PLANT_KINDS:
-            self.sim.post("/faults", {"kind": kind, "duration_s": planned.duration_s, **planned.params})
+            self.sim_call("POST", "/faults", {"kind": kind, "duration_s": planned.duration_s, **planned.params})
         elif kind == "hold":
             self.safe_command("hold")
         elif kind == "stop":
@@ -763,7 +796,7 @@ class Soak:
         if planned:
             self.operator_log.append({"plant_s": round(self.plant_s() - self.t0_plant, 2), "why": why,
                                       "state": self.state(), "attention": [], "actions": actions, "planned": True})
-        self.sim.delete("/faults")  # nothing injected may linger into the restart
+        self.sim_call("DELETE", "/faults")  # nothing injected may linger into the restart
         deadline = time.monotonic() + 120.0
         while time.monotonic() < deadline:
             self.observe()
@@ -780,10 +813,10 @@ class Soak:
                 continue
             if state == "Aborted":
                 # The interlock trip latches: a rising edge of the reset button issues Clear.
-                self.sim.post("/safety", {"estop_healthy": True, "door_closed": True})
-                self.sim.post("/safety", {"reset_button": True})
+                self.sim_call("POST", "/safety", {"estop_healthy": True, "door_closed": True})
+                self.sim_call("POST", "/safety", {"reset_button": True})
                 time.sleep(0.3)
-                self.sim.post("/safety", {"reset_button": False})
+                self.sim_call("POST", "/safety", {"reset_button": False})
                 actions.append("reset button")
                 if self.wait_state(("Stopped",), 5.0) != "Stopped":
                     self.safe_command("clear", 10.0)
@@ -840,7 +873,7 @@ class Soak:
                    if r.state.value == "needs_attention" and r.item_id in self.match}
         held = [i["id"] for i in plant.values() if i["state"] == "held"]
         for plant_id in held + sorted(p for p in flagged if plant.get(p, {}).get("state") == "on_belt"):
-            self.sim.delete(f"/items/{plant_id}")
+            self.sim_call("DELETE", f"/items/{plant_id}")
             actions.append(f"took {plant_id} ({plant[plant_id]['state']}) away")
         # Workaround (counted, see the module docstring): an item the ledger has no
         # record of, left standing in the model station's photo-eye beam by an abort
@@ -851,7 +884,7 @@ class Soak:
             item = plant.get(fed.plant_id)
             if (item is not None and item["state"] == "on_belt" and fed.plant_id not in matched
                     and abs(item["y_mm"] - MODEL_EYE_Y_MM) <= EYE_WINDOW_MM):
-                self.sim.post(f"/items/{fed.plant_id}", {"y_mm": ENTRY_Y_MM})
+                self.sim_call("POST", f"/items/{fed.plant_id}", {"y_mm": ENTRY_Y_MM})
                 self.refed += 1
                 actions.append(f"put {fed.plant_id} (unrecorded, in the model station's photo-eye beam) back at the entry")
         if held:
@@ -877,7 +910,7 @@ class Soak:
         for item in self.truth.get("items", []):
             if item["state"] == "in_box":
                 self.shipped[item["id"]] = item["box"]
-                self.sim.delete(f"/items/{item['id']}")
+                self.sim_call("DELETE", f"/items/{item['id']}")
         self.box_changes += 1
         self.shift += 1
         self.start_daemon()
