@@ -167,10 +167,22 @@ def _findings(report: dict) -> list[str]:
     lines = ["## Findings", ""]
     lost = [f for f in s.get("failures", []) if f.startswith("item ")]
     if lost:
-        lines.append("Items not accounted for (from the report):")
+        lines.append("Items not accounted for (from the report), with the faults that hit each while it was")
+        lines.append("in the cell:")
         lines.append("")
-        lines += [f"* {f}" for f in lost]
+        by_item: dict[str, list[str]] = {}
+        for fault in report["faults"]:
+            if fault.get("plant_item"):
+                by_item.setdefault(fault["plant_item"], []).append(
+                    f"fault {fault['index'] + 1} {fault['kind']} at step {fault.get('step')} → {fault.get('outcome')}")
+        for text in lost:
+            plant_id = text.split("(", 1)[1].split(")", 1)[0] if "(" in text else ""
+            hits = by_item.get(plant_id) or ["no injected fault named it"]
+            lines.append(f"* {text} — {'; '.join(hits)}")
         lines.append("")
+    refed = s.get("operator_refed_unseen_arrivals", 0)
+    lines.append(f"Unseen arrivals the operator put back at the entry (workaround, see below): {refed}.")
+    lines.append("")
     spontaneous = [e for e in report.get("operator", []) if e.get("fault") is None and not e.get("planned")]
     if spontaneous:
         causes = Counter(_first_what(e) for e in spontaneous)
@@ -179,16 +191,31 @@ def _findings(report: dict) -> list[str]:
         lines += [f"* {n} × {what}" for what, n in causes.most_common(8)]
         lines.append("")
     lines += [
-        "Known limits of this soak (see the report to the lead):",
+        "What the soaks found in the cell (reported to the lead):",
+        "",
+        "* an item standing in the model station's photo-eye beam when the arrival wait begins is never",
+        "  seen: `ConveyorDriver.wait_photo_eye` needs the opposite level first, so after an abort (or a",
+        "  SIGKILL) during the arrival run the item rides past without a ledger record.  The soak's operator",
+        "  works around it by putting such an item back at the entry (counted above); a fix belongs in the",
+        "  cycle's arrival (a blocked beam at the start of the wait with no open record is an arrival);",
+        "* a conveyor stop that fails (a Modbus exception or drop at that moment) leaves the belt running:",
+        "  the abort's own stop is not retried, so the arriving item rides into the reject bin unrecorded;",
+        "* the simulated conveyor has no communication watchdog: a daemon killed during the arrival run",
+        "  leaves the belt running until the restarted daemon's first stop;",
+        "* a Stop during the pick can end with \"no suction pad holds the item any more before the place\"",
+        "  (flagged, not lost).",
+        "",
+        "How this soak differs from the real cell (and why):",
         "",
         "* box exchange: the cell has no command to tell it that full boxes were replaced, so the soak",
-        "  restarts the daemon on a new ledger per 12-item box set;",
-        "* an item standing in the model station's photo-eye beam when the arrival wait begins is not",
-        "  seen (`ConveyorDriver.wait_photo_eye` needs the opposite level first), so after an abort during",
-        "  arrival it can ride past unrecorded; the soak's feeder avoids feeding during an index for the",
-        "  same reason;",
-        "* the plant runs K× real time on a shared 2-core machine: a starved servo stream shows up as",
-        "  following errors (0x8611) and slow indexes with no fault injected (`interventions_without_fault`).",
+        "  restarts the daemon on a new ledger per 12-item box set (a controlled stop, not counted as a fault);",
+        "* the plant runs K× real time on a shared 2-core machine, so the soak's run config sets",
+        "  `cycle.arm_speed_fraction: 0.5` (as `sim run`) and caps the belt at 375 mm/s REAL time",
+        "  (`belt_speed_mm_s` = 375/K): the photo-eyes are polled over Modbus in real time and at",
+        "  K × 250 mm/s the smallest cloth (124 mm) blocks the beam for 0.12 s, shorter than a poll takes",
+        "  under load — the first soaks lost arrivals that way;",
+        "* a starved servo stream still shows up as following errors (0x8611) and slow indexes with no",
+        "  fault injected (`interventions_without_fault`).",
         "",
     ]
     return lines
