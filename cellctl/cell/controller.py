@@ -86,8 +86,25 @@ class FeedingBelt:
         try:
             return self.conveyor.wait_photo_eye(name, edge, timeout_s)
         finally:
-            self.conveyor.stop()
-            self.conveyor.wait_stopped(5.0)
+            self._stop()
+
+    def _stop(self, retry_s: float = 2.0) -> None:
+        """Stop the belt, retried for ``retry_s``: a belt left running carries
+        the item past every station (the drive's own watchdog is the last resort)."""
+        deadline = time.monotonic() + retry_s
+        while True:
+            try:
+                self.conveyor.stop()
+                self.conveyor.wait_stopped(5.0)
+                return
+            except CellError as err:
+                if time.monotonic() > deadline:
+                    raise
+                log.warning("belt_stop_retry", error=str(err))
+                time.sleep(0.05)
+
+    def photo_eyes(self) -> dict[str, bool]:
+        return self.conveyor.photo_eyes()
 
     def index(self, distance_mm: float, speed_mm_s: float, timeout_s: float) -> float:
         return self.conveyor.index(distance_mm, speed_mm_s, timeout_s)
@@ -406,6 +423,15 @@ class CellController:
         """
         if command is not Command.START:
             return None
+        blocker = self.cycle.item_in_arrival_beam() if self.cycle is not None else None
+        if blocker is not None:
+            try:
+                blocked = self.devices.conveyor.photo_eyes()[self.cycle.config.arrival_photo_eye]
+            except CellError as err:
+                return f"cannot read the photo-eyes before Start: {err}"
+            if blocked:
+                return (f"item {blocker} (needs attention) lies in the model station's photo-eye beam: "
+                        "take it off the belt and resolve it before Start")
         try:
             vacuum = self.devices.io.read_inputs().vacuum
         except CellError as err:

@@ -164,6 +164,10 @@ class CycleConfig:
             raise ConfigError(f"cycle.pads: pads are numbered 1-4 (got {self.pads!r})")
 
 
+#: Attention steps of an item that is still at (or just past) the model station.
+ARRIVAL_STEPS = ("arrived", "modelled", "model", "index")
+
+
 class CycleInterrupted(SupervisorError):
     """The machine left Execute; the cycle stopped at a safe point."""
 
@@ -199,13 +203,39 @@ class PickCycle:
         """Wait for the next item at the model station and record it; None
         when no item came within ``arrival_timeout_s`` (an empty belt is normal)."""
         self._checkpoint("arrival")
+        eye = self.config.arrival_photo_eye
+        if self._beam_blocked(eye):
+            # Its edge came while nobody watched (a restart or a failed stop
+            # during the arrival run): recorded now, unless it is a known item.
+            blocker = self.item_in_arrival_beam()
+            if blocker is not None:
+                raise SupervisorError(f"item {blocker} (needs attention) lies in the {eye} photo-eye's beam: "
+                                      "take it off the belt and resolve it before Start")
+            record = self.ledger.add_item(item_id)
+            log.warning("item_arrived_unseen", item=record.item_id, eye=eye)
+            return record
         try:
-            self.belt.wait_photo_eye(self.config.arrival_photo_eye, "rising", self.config.arrival_timeout_s)
+            self.belt.wait_photo_eye(eye, "rising", self.config.arrival_timeout_s)
         except DriverTimeoutError:
             return None
         record = self.ledger.add_item(item_id)
         log.info("item_arrived", item=record.item_id)
         return record
+
+    def _beam_blocked(self, eye: str) -> bool:
+        read = getattr(self.belt, "photo_eyes", None)
+        return bool(read()[eye]) if read is not None else False
+
+    def item_in_arrival_beam(self) -> str | None:
+        """The newest item, when it is flagged while still at the model station
+        (the item a blocked arrival beam most likely shows); else None."""
+        newest = self.ledger.items(limit=1)
+        if not newest:
+            return None
+        record = newest[-1]
+        if record.state is ItemState.NEEDS_ATTENTION and record.attention_step in ARRIVAL_STEPS:
+            return record.item_id
+        return None
 
     def resumable(self) -> list[ItemRecord]:
         """Items the cycle can continue (no open step, not final, not flagged)."""

@@ -13,7 +13,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from cellctl.errors import DeviceFaultError, DriverTimeoutError, SafetyRangeError
+from cellctl.errors import DeviceFaultError, DriverTimeoutError, SafetyRangeError, SupervisorError
 from cellctl.ledger import ItemState, Ledger
 from cellctl.supervisor.cycle import (
     CycleConfig,
@@ -289,3 +289,38 @@ def test_the_worker_thread_runs_items_and_aborts_on_a_fault(setup):
         cycle2.machine.wait_for([State.ABORTING], timeout_s=10)
     assert "following error" in worker.last_error
     assert cycle2.ledger.items()[-1].attention_step == "place"
+
+
+def test_an_item_already_in_the_arrival_beam_is_recorded_without_an_edge(setup):
+    cycle, cell = setup(poses=[NEAR], arrivals=0)
+    cell.photo_eyes = lambda: {"model_station": True}  # its edge came while nobody watched
+    record = cycle.wait_arrival("shirt-9")
+    assert record is not None and record.item_id == "shirt-9" and record.state is I.ARRIVED
+    assert "arrival" not in cell.names()  # no belt run for it
+
+
+def test_a_flagged_item_in_the_arrival_beam_stops_the_cycle_with_its_name(setup):
+    cycle, cell = setup(poses=[NEAR])
+    cycle.ledger.add_item("shirt-1")
+    cycle.ledger.recover()  # a restart: the item at the model station is flagged
+    cell.photo_eyes = lambda: {"model_station": True}
+    with pytest.raises(SupervisorError, match="item shirt-1 \\(needs attention\\) lies in the model_station"):
+        cycle.wait_arrival()
+    assert [r.item_id for r in cycle.ledger.items()] == ["shirt-1"]  # not recorded twice
+    assert cycle.item_in_arrival_beam() == "shirt-1"
+
+
+def test_a_resumed_held_item_no_longer_in_the_pads_is_flagged_not_placed(setup):
+    cycle, cell = setup(poses=[NEAR])
+    item = cycle.wait_arrival("shirt-1")
+    cell.on_call = lambda name: cycle.machine.command("hold") if name == "lift" else None
+    with pytest.raises(CycleInterrupted):
+        cycle.run_item(item.item_id)
+    assert cycle.ledger.item("shirt-1").state is I.HELD
+    cycle.machine.state_complete(State.HOLDING)
+    cell.held = False  # the item fell off / was taken away while the cell was held
+    cycle.machine.command("unhold")
+    cycle.machine.state_complete(State.UNHOLDING)
+    record = cycle.run_item("shirt-1")
+    assert record.state is I.NEEDS_ATTENTION and record.attention_step == "place"
+    assert "to_box" not in cell.names()
