@@ -180,6 +180,7 @@ class ModbusTransport:
         self._received = bytearray()  # raw bytes of the current attempt (trace hook)
         self._closed = False
         self.last_traffic_s = 0.0  # monotonic time of the last good answer
+        self.links_opened = 0  # counts new links: a device may need its parameters again
         self._log = get_logger("modbus", device=name, url=str(self.endpoint))
 
     # -- link management ---------------------------------------------------
@@ -262,6 +263,7 @@ class ModbusTransport:
                 self._received.clear()
                 if self._client is None:
                     self._client = self._make_client()
+                    self.links_opened += 1
                 self._set_attempt_timeout(budget)
                 try:
                     if not self._client.connect():

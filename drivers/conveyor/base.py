@@ -2,10 +2,20 @@
 
 The base class owns every rule that does not depend on the fieldbus: unit and
 range checks, timeouts (a call never blocks beyond its ``timeout_s``), edge
-detection of photo-eyes, the stopping point of an index move, logging.  A
-backend fills five small hooks (``_read_status``, ``_read_photo_eyes``,
-``_write_control``, ``_write_speed``, ``_write_acceleration``) plus
-``close()``.
+detection of photo-eyes, the stopping point of an index move, logging, and
+the **keep-alive** of the drive's communication-loss watchdog: with
+``config.comm_timeout_s`` set, every run command (``start``/``index``) first
+writes it to the drive (holding register ``comm_timeout``), and while the belt
+is commanded to run a daemon thread (``cellctl-conveyor-keepalive``) reads the
+status whenever the link has been quiet for ``keepalive_period_s``.  So the
+drive stops the belt (fault 0x7520) only when this process or the link is
+really gone: killed, closed without ``stop()``, or a link that stays down.
+``stop()`` ends the keep-alive *before* it writes, so a stop that fails on the
+link is backed by the drive's watchdog.  ``close()`` joins the thread.
+
+A backend fills seven small hooks (``_read_status``, ``_read_photo_eyes``,
+``_write_control``, ``_write_speed``, ``_write_acceleration``,
+``_write_comm_timeout``, ``_quiet_for_s``) and ``_close_link``.
 
 Units are in the names: mm, mm/s, mm/s², seconds.
 """
@@ -13,13 +23,14 @@ Units are in the names: mm, mm/s, mm/s², seconds.
 from __future__ import annotations
 
 import math
+import threading
 import time
 from abc import ABC, abstractmethod
 from typing import Literal
 
-from cellctl.errors import DeviceFaultError, DriverTimeoutError, InputError
+from cellctl.errors import DeviceFaultError, DriverError, DriverTimeoutError, InputError
 from cellctl.logs import get_logger
-from drivers.conveyor.codec import ConveyorFault, ConveyorStatus, counts_delta, fault_from_code
+from drivers.conveyor.codec import ConveyorFault, ConveyorStatus, comm_timeout_to_counts, counts_delta, fault_from_code
 from drivers.conveyor.config import ConveyorConfig
 
 Edge = Literal["rising", "falling"]
@@ -34,6 +45,13 @@ class ConveyorDriver(ABC):
         self.photo_eye_names: tuple[str, ...] = tuple(config.register_map.photo_eyes)
         self._speed_mm_s = 0.0
         self._log = get_logger("conveyor", device=name)
+        self.keepalive_failures = 0
+        self.last_keepalive_error: DriverError | None = None
+        self._belt_commanded = False  # a run command was sent and no stop since: keep the drive's watchdog fed
+        self._closed = False
+        self._keepalive_lock = threading.Lock()
+        self._keepalive_stop = threading.Event()
+        self._keepalive_thread: threading.Thread | None = None
 
     # ---- hooks a backend fills ---------------------------------------------
     @abstractmethod
@@ -52,7 +70,80 @@ class ConveyorDriver(ABC):
     def _write_acceleration(self, acceleration_mm_s2: int, deadline: float | None) -> None: ...
 
     @abstractmethod
-    def close(self) -> None: ...
+    def _write_comm_timeout(self, counts: int, deadline: float | None) -> None:
+        """Holding register comm_timeout (10 ms per count, 0 = off)."""
+
+    @abstractmethod
+    def _quiet_for_s(self) -> float:
+        """Seconds since the drive last answered."""
+
+    @abstractmethod
+    def _close_link(self) -> None: ...
+
+    # ---- life cycle: the keep-alive ---------------------------------------------
+    def close(self) -> None:
+        """Stop the keep-alive and close the link (a belt left running is then
+        stopped by the drive's watchdog after comm_timeout_s)."""
+        self._closed = True
+        self._belt_commanded = False
+        self._keepalive_stop.set()
+        with self._keepalive_lock:
+            thread, self._keepalive_thread = self._keepalive_thread, None
+        if thread is not None:
+            thread.join(timeout=5.0)
+        self._close_link()
+
+    def _comm_timeout_counts(self) -> int:
+        return comm_timeout_to_counts(self.config.comm_timeout_s)
+
+    def _arm_watchdog(self, deadline: float | None) -> None:
+        """Write comm_timeout (part of every run command) and start the keep-alive."""
+        if self.config.comm_timeout_s is None:
+            return
+        try:
+            self._write_comm_timeout(self._comm_timeout_counts(), deadline)
+        except DeviceFaultError as err:  # an exception reply: the drive has no such register
+            raise DeviceFaultError(
+                f"{err}; the drive refuses comm_timeout_s={self.config.comm_timeout_s:g} at register_map.comm_timeout="
+                f"{self.config.register_map.comm_timeout} (set comm_timeout_s: null if it has no communication watchdog)",
+                device=self.name,
+            ) from err
+        with self._keepalive_lock:
+            if self._keepalive_thread is None and not self._closed:
+                self._keepalive_stop.clear()
+                self._keepalive_thread = threading.Thread(
+                    target=self._keepalive, name=f"cellctl-{self.name}-keepalive", daemon=True
+                )
+                self._keepalive_thread.start()
+
+    def _keepalive(self) -> None:
+        period = self.config.keepalive_period_s
+        # Wake often enough that a gap is at most ~1.25 periods (3 periods ≤ comm_timeout_s).
+        while not self._keepalive_stop.wait(min(period / 4, 0.025)):
+            if not self._belt_commanded or self._quiet_for_s() < period:
+                continue
+            try:
+                self._read_status(None)
+                if self.last_keepalive_error is not None:
+                    self._log.info("conveyor_keepalive_recovered")
+                self.last_keepalive_error = None
+            except DriverError as err:
+                self.keepalive_failures += 1
+                if self.last_keepalive_error is None:
+                    self._log.warning("conveyor_keepalive_failed", error=str(err))
+                self.last_keepalive_error = err
+                self._keepalive_stop.wait(period)  # do not hammer a dead link
+
+    def _run_command(self, *, reverse: bool, deadline: float | None) -> None:
+        """The run bit, with the watchdog armed; a failed write ends the keep-alive
+        (a run command that did arrive is then ended by the drive's watchdog)."""
+        self._arm_watchdog(deadline)
+        self._belt_commanded = True
+        try:
+            self._write_control(run=True, reverse=reverse, fault_reset=False, deadline=deadline)
+        except BaseException:
+            self._belt_commanded = False
+            raise
 
     def __enter__(self) -> "ConveyorDriver":
         return self
@@ -139,11 +230,14 @@ class ConveyorDriver(ABC):
             self.set_speed(speed_mm_s, _deadline=deadline)
         self._ready_to_run(deadline)
         self._write_acceleration(round(self.config.acceleration_mm_s2), deadline)
-        self._write_control(run=True, reverse=reverse, fault_reset=False, deadline=deadline)
+        self._run_command(reverse=reverse, deadline=deadline)
         self._log.info("conveyor_start", reverse=reverse, speed_mm_s=self._speed_mm_s)
 
     def stop(self) -> None:
-        """Ramp down with the configured deceleration (clears the run bit)."""
+        """Ramp down with the configured deceleration (clears the run bit).
+
+        The keep-alive ends first: if this write fails, the drive's watchdog stops the belt."""
+        self._belt_commanded = False
         self._write_control(run=False, reverse=False, fault_reset=False, deadline=None)
         self._log.info("conveyor_stop")
 
@@ -191,7 +285,7 @@ class ConveyorDriver(ABC):
         self.set_speed(speed_mm_s, _deadline=deadline)
         start = self._ready_to_run(deadline)
         self._write_acceleration(round(acceleration), deadline)
-        self._write_control(run=True, reverse=reverse, fault_reset=False, deadline=deadline)
+        self._run_command(reverse=reverse, deadline=deadline)
         self._log.info("conveyor_index", distance_mm=distance_mm, speed_mm_s=speed_mm_s)
         late = f"index of {distance_mm:g} mm not done after {timeout_s:g} s"
         previous = 0.0
@@ -211,13 +305,16 @@ class ConveyorDriver(ABC):
                 if travelled + braking + lookahead >= target:
                     break
                 self._sleep_until_next_poll(deadline, f"{late} (travelled {travelled:.1f} mm)")
+            self._belt_commanded = False
             self._write_control(run=False, reverse=False, fault_reset=False, deadline=deadline)
             remaining = max(0.0, deadline - time.monotonic())
             if remaining <= 0:
                 raise DriverTimeoutError(f"{late} (belt commanded to stop)", device=self.name)
             final = self.wait_stopped(remaining)
         except BaseException:
-            # Never leave the belt running after a failed index: best effort, own short timeout.
+            # Never leave the belt running after a failed index: best effort, own short
+            # timeout; the keep-alive ends, so the drive's watchdog backs a failed stop.
+            self._belt_commanded = False
             try:
                 self._write_control(run=False, reverse=False, fault_reset=False, deadline=time.monotonic() + self.config.timeout_s)
             except Exception:

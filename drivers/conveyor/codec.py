@@ -18,6 +18,8 @@ The map (addresses, bits, scale) comes from
 >>> s = decode_status(m, 0, regs)
 >>> (s.running, s.at_speed, s.fault, s.remote_enabled, s.speed_mm_s, s.position_mm)
 (True, True, False, True, 250.0, 1234.5)
+>>> comm_timeout_to_counts(0.5), comm_timeout_to_counts(None)   # 10 ms per count, 0 = off
+(50, 0)
 """
 
 from __future__ import annotations
@@ -29,6 +31,14 @@ from cellctl.errors import ProtocolError
 
 UINT32_SPAN = 1 << 32
 
+# Holding register comm_timeout: the drive's communication-loss watchdog in
+# counts of 10 ms (0.01 … 655.35 s); 0 = off, the drive's factory default.
+COMM_TIMEOUT_S_PER_COUNT = 0.01
+# Latched when the watchdog expires while the belt runs (ramp stop first).
+# 0x7520: the CiA 402 / CiA 301 error code "communication: serial interface",
+# as VFDs report a Modbus communication loss.
+FAULT_COMMUNICATION_LOSS = 0x7520
+
 # Fault codes of the simulated drive (input register fault_code); a real VFD
 # documents its own, they are shown as "fault <n>" when not in this table.
 FAULT_CODES: dict[int, str] = {
@@ -38,6 +48,7 @@ FAULT_CODES: dict[int, str] = {
     4: "motor stalled",
     5: "supply undervoltage",
     6: "safe torque off (E-stop chain open)",
+    FAULT_COMMUNICATION_LOSS: "communication loss (no request within comm_timeout; belt ramped to a stop)",
 }
 
 
@@ -73,6 +84,33 @@ def fault_from_code(code: int) -> ConveyorFault:
     'not in the fault table of this driver'
     """
     return ConveyorFault(code, FAULT_CODES.get(code, "not in the fault table of this driver"))
+
+
+def comm_timeout_to_counts(timeout_s: float | None) -> int:
+    """Register value of a communication-loss timeout (None = watchdog off).
+
+    >>> comm_timeout_to_counts(2.0), comm_timeout_to_counts(0.014)
+    (200, 1)
+    >>> comm_timeout_to_counts(0.001)
+    Traceback (most recent call last):
+    ...
+    ValueError: comm_timeout 0.001 s outside 0.01 … 655.35 s (10 ms per count)
+    """
+    if timeout_s is None:
+        return 0
+    counts = round(timeout_s / COMM_TIMEOUT_S_PER_COUNT)
+    if not 1 <= counts <= 0xFFFF:
+        raise ValueError(f"comm_timeout {timeout_s:g} s outside 0.01 … 655.35 s (10 ms per count)")
+    return counts
+
+
+def comm_timeout_from_counts(counts: int) -> float | None:
+    """Inverse of :func:`comm_timeout_to_counts`: seconds, None when 0 (off).
+
+    >>> comm_timeout_from_counts(50), comm_timeout_from_counts(0)
+    (0.5, None)
+    """
+    return counts * COMM_TIMEOUT_S_PER_COUNT if counts else None
 
 
 def bit(word: int, number: int) -> bool:

@@ -10,11 +10,15 @@ address and bit can be changed to fit a real VFD or PLC.
 Traceback (most recent call last):
 ...
 cellctl.errors.ConfigError: devices.yaml: timeout_s: Input should be greater than 0 (got -1)
+>>> model_from_data({"comm_timeout_s": 0.2, "keepalive_period_s": 0.1}, ConveyorConfig, source="devices.yaml")
+Traceback (most recent call last):
+...
+cellctl.errors.ConfigError: devices.yaml: (top level): keepalive_period_s (0.1) must be at most a third of comm_timeout_s (0.2), or the drive's communication watchdog stops the belt between keep-alives
 """
 
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from drivers.modbus_config import ModbusLinkConfig
 
@@ -46,6 +50,7 @@ class ConveyorRegisterMap(BaseModel):
     control_word: int = Field(0, ge=0, le=65535)
     speed_setpoint: int = Field(1, ge=0, le=65535)  # mm/s
     acceleration: int = Field(2, ge=0, le=65535)  # mm/s²
+    comm_timeout: int = Field(3, ge=0, le=65535)  # 10 ms per count, 0 = off (communication-loss watchdog)
     # input registers: status, actual speed, position (2 words), fault code
     status_word: int = Field(0, ge=0, le=65535)
     actual_speed: int = Field(1, ge=0, le=65535)  # mm/s, signed int16 (reverse < 0)
@@ -82,5 +87,22 @@ class ConveyorConfig(ModbusLinkConfig):
     url: str = "tcp://127.0.0.1:5020"
     max_speed_mm_s: float = Field(500.0, gt=0, le=65535)
     acceleration_mm_s2: float = Field(1000.0, gt=0, le=65535)
+    # The drive's communication-loss watchdog (holding register comm_timeout,
+    # written on every new link and before every run command): with no
+    # answered request for comm_timeout_s while the belt runs, the drive ramps
+    # it to a stop and latches fault 0x7520.  null = leave the drive's watchdog off.
+    comm_timeout_s: float | None = Field(0.5, ge=0.01, le=655.35)
+    # While the belt runs, a status read whenever the link has been quiet this long.
+    keepalive_period_s: float = Field(0.05, gt=0, le=30)
     register_map: ConveyorRegisterMap = Field(default_factory=ConveyorRegisterMap)
+
+    @model_validator(mode="after")
+    def _keepalive_within_comm_timeout(self) -> "ConveyorConfig":
+        # Three keep-alives per watchdog period: one lost or late answer does not stop the belt.
+        if self.comm_timeout_s is not None and 3 * self.keepalive_period_s > self.comm_timeout_s + 1e-9:
+            raise ValueError(
+                f"keepalive_period_s ({self.keepalive_period_s}) must be at most a third of comm_timeout_s "
+                f"({self.comm_timeout_s}), or the drive's communication watchdog stops the belt between keep-alives"
+            )
+        return self
 

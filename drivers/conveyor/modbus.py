@@ -11,6 +11,10 @@ cellctl.errors.NotConnectedError: conveyor: read input registers 0..4: cannot co
 
 from __future__ import annotations
 
+import threading
+import time
+
+from cellctl.errors import DriverError
 from drivers.conveyor import codec
 from drivers.conveyor.base import ConveyorDriver
 from drivers.conveyor.config import ConveyorConfig
@@ -18,7 +22,13 @@ from drivers.modbus_transport import ModbusTransport
 
 
 class ModbusConveyor(ConveyorDriver):
-    """The drive behind ``config.url``; the link opens on first use and reopens after a loss."""
+    """The drive behind ``config.url``; the link opens on first use and reopens after a loss.
+
+    On every new link (the first, and after each reconnect: the drive may have
+    been power-cycled back to its factory default, watchdog off) comm_timeout
+    is written again right after the link's first answer, best effort; every
+    run command writes it too (and fails if it cannot).
+    """
 
     def __init__(self, config: ConveyorConfig, *, name: str = "conveyor") -> None:
         super().__init__(config, name=name)
@@ -30,16 +40,42 @@ class ModbusConveyor(ConveyorDriver):
         self._input_first, self._input_count = m.input_block()
         eyes = m.photo_eyes.values()
         self._eye_first, self._eye_count = min(eyes), max(eyes) - min(eyes) + 1
+        self._configured_link = 0  # transport.links_opened when comm_timeout was last written
+        self._configure_lock = threading.Lock()
 
-    def close(self) -> None:
+    def _close_link(self) -> None:
         self.transport.close()
+
+    def _quiet_for_s(self) -> float:
+        return time.monotonic() - self.transport.last_traffic_s
+
+    def _configure_new_link(self) -> None:
+        """comm_timeout on a link that has just answered for the first time."""
+        if self.config.comm_timeout_s is None or self.transport.links_opened == self._configured_link:
+            return
+        if not self._configure_lock.acquire(blocking=False):
+            return  # another thread is writing it
+        try:
+            link = self.transport.links_opened
+            self._write_comm_timeout(self._comm_timeout_counts(), None)
+            self._configured_link = link
+            self._log.info("conveyor_comm_timeout_written", comm_timeout_s=self.config.comm_timeout_s, link=link)
+        except DriverError as err:  # the next request or run command tries again
+            self._log.warning("conveyor_comm_timeout_not_written", error=str(err))
+        finally:
+            self._configure_lock.release()
+
+    def _write_comm_timeout(self, counts, deadline):
+        self.transport.write_registers(self.config.register_map.comm_timeout, [counts], deadline)
 
     def _read_status(self, deadline):
         registers = self.transport.read_input_registers(self._input_first, self._input_count, deadline)
+        self._configure_new_link()
         return codec.decode_status(self.config.register_map, self._input_first, registers)
 
     def _read_photo_eyes(self, deadline):
         bits = self.transport.read_discrete_inputs(self._eye_first, self._eye_count, deadline)
+        self._configure_new_link()
         return {name: bits[address - self._eye_first] for name, address in self.config.register_map.photo_eyes.items()}
 
     def _write_control(self, *, run, reverse, fault_reset, deadline):

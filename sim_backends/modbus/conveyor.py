@@ -5,6 +5,13 @@ acceleration) and read back what was written; input registers and discrete
 inputs are computed from the belt at each request.  An address outside the
 map is exception 2 (ILLEGAL DATA ADDRESS), a setpoint above the drive's
 maximum is exception 3 (ILLEGAL DATA VALUE), as a real VFD answers.
+
+Holding register comm_timeout (10 ms per count, 0 = off, the factory
+default) is the drive's communication-loss watchdog, run by ``plant.belt`` in
+plant time: every request whose answer goes out intact restarts it
+(:meth:`answered`; a ``modbus_drop``/``modbus_garbage``/``modbus_disconnect``
+answer does not), and when it expires while the belt runs the belt ramps to a
+stop and latches fault 0x7520 (communication loss).
 """
 
 from __future__ import annotations
@@ -30,6 +37,7 @@ class ConveyorDatastore(PlantDatastore):
             m.control_word: 0,
             m.speed_setpoint: int(round(belt.speed_setpoint_mm_s)),
             m.acceleration: int(round(belt.acceleration_mm_s2)),
+            m.comm_timeout: codec.comm_timeout_to_counts(belt.comm_timeout_s or None),
         }
         self.eye_addresses = {address: name for name, address in m.photo_eyes.items()}
 
@@ -84,11 +92,19 @@ class ConveyorDatastore(PlantDatastore):
             belt.command(speed_setpoint_mm_s=updates[m.speed_setpoint])
         if m.acceleration in updates:
             belt.command(acceleration_mm_s2=max(1, updates[m.acceleration]))
+        now_s = self.plant.time_s
+        if m.comm_timeout in updates:
+            belt.command(comm_timeout_s=codec.comm_timeout_from_counts(updates[m.comm_timeout]) or 0.0, now_s=now_s)
         if m.control_word in updates:
             word, bits = updates[m.control_word], m.control_bits
             belt.command(
                 run=codec.bit(word, bits.run),
                 reverse=codec.bit(word, bits.reverse),
                 fault_reset=codec.bit(word, bits.fault_reset),
+                now_s=now_s,
             )
         return None
+
+    def answered(self) -> None:
+        # Outside plant.lock (the server's packet hook): one float store, in plant time.
+        self.plant.belt.communication(self.plant.time_s)

@@ -133,6 +133,10 @@ class PlantDatastore:
     def tick(self) -> None:
         """Called every MONITOR_PERIOD_S from the server loop (watchdogs)."""
 
+    def answered(self) -> None:
+        """Called when an answer goes out intact (not dropped, garbled or silenced):
+        a device's communication watchdog restarts here."""
+
 
 def _garbage(packet: bytes) -> bytes:
     """Bytes that never frame: a wrong MBAP protocol id / wrong CRC, random body."""
@@ -191,6 +195,8 @@ class SimService:
             return b""  # a serial device that is gone is silent
         if faults.active("modbus_garbage", target=target) is not None:
             return _garbage(data)
+        if data:
+            self.datastore.answered()
         return data
 
     # -- the server thread -----------------------------------------------------

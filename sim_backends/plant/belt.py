@@ -17,6 +17,20 @@ rising edge of the fault-reset bit when its cause is gone.
 >>> plant.advance_to(1.0)
 >>> round(belt.speed_mm_s, 6), abs(belt.position_mm - 180.0) < 0.5, belt.at_speed
 (200.0, True, True)
+
+Communication-loss watchdog (holding register comm_timeout of the drive):
+with ``comm_timeout_s`` > 0, when no answered request has restarted it
+(:meth:`Belt.communication`) for ``comm_timeout_s`` of *plant* time while the
+run bit is set, the drive ramps the belt down with its normal deceleration and
+latches fault 0x7520 (communication loss); a fault reset clears it.
+
+>>> p2 = Plant(); b2 = p2.add("belt", Belt())
+>>> b2.command(comm_timeout_s=0.5, now_s=p2.time_s)
+>>> b2.command(run=True, speed_setpoint_mm_s=100, now_s=p2.time_s)
+>>> p2.advance_to(0.4); b2.running, b2.fault_code
+(True, 0)
+>>> p2.advance_to(0.6); b2.run, hex(b2.fault_code), b2.speed_mm_s > 0   # ramping down
+(False, '0x7520', True)
 """
 
 from __future__ import annotations
@@ -26,6 +40,7 @@ from dataclasses import dataclass, field
 from sim_backends.plant.items import BELT_END_Y_MM, BELT_START_Y_MM
 
 FAULT_SAFE_TORQUE_OFF = 6
+FAULT_COMMUNICATION_LOSS = 0x7520  # = drivers.conveyor.codec.FAULT_COMMUNICATION_LOSS
 
 DEFAULT_PHOTO_EYES_Y_MM = {"entry": -1400.0, "model_station": -900.0, "pick_station": 0.0, "belt_end": 500.0}
 
@@ -41,7 +56,10 @@ class Belt:
     speed_setpoint_mm_s: float = 0.0
     acceleration_mm_s2: float = 1000.0
     remote_enabled: bool = True
+    comm_timeout_s: float = 0.0  # communication-loss watchdog, plant seconds; 0 = off (factory default)
     # state
+    last_communication_s: float = 0.0  # plant time of the last answered request
+    comm_loss_trips: int = 0
     speed_mm_s: float = 0.0  # signed
     position_mm: float = 0.0  # encoder, signed; the register wraps it
     fault_code: int = 0
@@ -54,7 +72,14 @@ class Belt:
 
     # -- commands (from the Modbus server, under plant.lock) ----------------
     def command(self, *, run: bool | None = None, reverse: bool | None = None, fault_reset: bool | None = None,
-                speed_setpoint_mm_s: float | None = None, acceleration_mm_s2: float | None = None) -> None:
+                speed_setpoint_mm_s: float | None = None, acceleration_mm_s2: float | None = None,
+                comm_timeout_s: float | None = None, now_s: float | None = None) -> None:
+        # Setting the watchdog or the run bit (re)arms it from now: the request
+        # doing so is being answered (its answer calls communication() as well).
+        if now_s is not None and (comm_timeout_s is not None or (run and not self.run)):
+            self.communication(now_s)
+        if comm_timeout_s is not None:
+            self.comm_timeout_s = max(0.0, float(comm_timeout_s))
         if run is not None:
             self.run = bool(run)
         if reverse is not None:
@@ -67,6 +92,10 @@ class Belt:
             if fault_reset and not self._last_fault_reset:
                 self._reset_requested = True  # acted on by step() if the cause is gone
             self._last_fault_reset = bool(fault_reset)
+
+    def communication(self, now_s: float) -> None:
+        """An answered request at plant time ``now_s``: restarts the communication watchdog."""
+        self.last_communication_s = max(self.last_communication_s, float(now_s))
 
     def trip(self, code: int) -> None:
         """Latch drive fault ``code`` (test helper; the drive coasts to a stop)."""
@@ -103,12 +132,19 @@ class Belt:
             self._reset_requested = False
             if injected is None and not estop_open:
                 self.fault_code = 0
+        if (not self.fault and self.run and self.comm_timeout_s > 0
+                and plant.time_s - self.last_communication_s > self.comm_timeout_s):
+            self.fault_code = FAULT_COMMUNICATION_LOSS
+            self.comm_loss_trips += 1
         if not self.fault:
             if estop_open:
                 self.fault_code = FAULT_SAFE_TORQUE_OFF
             elif injected is not None:
                 self.fault_code = int(injected.get("code", 1))
-        if self.fault:
+        if self.fault_code == FAULT_COMMUNICATION_LOSS:
+            decel = self.acceleration_mm_s2  # comm-loss action "ramp stop", as on a VFD
+            self.run = False
+        elif self.fault:
             # Coast: torque is off; a belt with load stops within a few cm.
             decel = 4 * self.acceleration_mm_s2
             self.run = False
