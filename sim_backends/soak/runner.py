@@ -21,10 +21,10 @@ either process but the sockets and the ledger file, read-only):
   latches), the item taken off the pads or the belt (``DELETE /items/<id>``)
   when the ledger flags it, outputs forced off in Manual mode, Production,
   Reset, Start.
-* workaround, counted as ``operator_refed_unseen_arrivals``: an item that an
-  abort during the arrival run leaves standing in the model station's
-  photo-eye beam has no ledger record and is never seen (the arrival waits for
-  a rising edge), so the operator puts it back at the belt's entry;
+* optional workaround (``refeed_unseen``, off; counted as
+  ``operator_refed_unseen_arrivals``): the operator puts an unrecorded item
+  left in the arrival beam back at the entry -- needed before the cycle
+  recorded an item already in the beam (fc82d54);
 * box sets: the plant has 12 boxes and the cell no box-exchange command yet,
   so every 12 items the operator ships the boxes: a controlled stop of the
   daemon, the boxed items taken out of the plant, a new daemon on a new
@@ -100,6 +100,9 @@ class SoakOptions:
     #: cycle.arm_speed_fraction of the run's config (as sim run's 0.5: at full speed a
     #: stalled servo cycle on a loaded machine trips the following error, 0x8611).
     speed_fraction: float = 0.5
+    #: The operator puts an unrecorded item left in the arrival beam back at the entry
+    #: (a workaround, off: the cycle records an item already in the beam since fc82d54).
+    refeed_unseen: bool = False
     #: Real-time belt speed cap, mm/s (see :meth:`Soak._adapt_config`).
     belt_real_mm_s: float = 375.0
     #: Plant seconds of Execute after a fault ended before it counts as absorbed/recovered.
@@ -880,7 +883,7 @@ class Soak:
         # during the arrival run, is never seen again (the arrival waits for a rising
         # edge); the operator puts it back at the entry so that it arrives again.
         matched = set(self.match.values())
-        for fed in self.shift_items():
+        for fed in (self.shift_items() if self.options.refeed_unseen else ()):
             item = plant.get(fed.plant_id)
             if (item is not None and item["state"] == "on_belt" and fed.plant_id not in matched
                     and abs(item["y_mm"] - MODEL_EYE_Y_MM) <= EYE_WINDOW_MM):
