@@ -43,3 +43,20 @@ def test_every_registered_backend_is_the_modbus_conveyor(backend):
     from drivers.conveyor.modbus import ModbusConveyor
 
     assert resolve("conveyor", backend) is ModbusConveyor
+
+
+def test_the_keepalive_must_fit_three_times_into_the_comm_timeout():
+    with pytest.raises(ConfigError) as caught:
+        model_from_data({"comm_timeout_s": 0.5, "keepalive_period_s": 0.2}, ConveyorConfig, source="devices.yaml")
+    message = str(caught.value)
+    assert message.startswith("devices.yaml: (top level): keepalive_period_s (0.2) must be at most a third of comm_timeout_s (0.5)")
+    assert "\n" not in message
+    # null switches the watchdog off: any keep-alive period is then fine
+    assert model_from_data({"comm_timeout_s": None, "keepalive_period_s": 5.0}, ConveyorConfig, source="x").comm_timeout_s is None
+    assert ConveyorConfig().comm_timeout_s == 0.5
+
+
+@pytest.mark.parametrize(("value", "message"), [(0.001, "greater than or equal to 0.01"), (1000, "less than or equal to 655.35")])
+def test_comm_timeout_outside_the_register_range_is_refused(value, message):
+    with pytest.raises(ConfigError, match=f"devices.yaml: comm_timeout_s: Input should be {message}"):
+        model_from_data({"comm_timeout_s": value}, ConveyorConfig, source="devices.yaml")
