@@ -10,6 +10,7 @@ conveyor:                       # drivers.conveyor.config.ConveyorConfig (docs/p
   url: tcp://127.0.0.1:5020
   device_id: 1
   timeout_s: 0.5
+  comm_timeout_s: 0.5           # the drive stops the belt (fault 0x7520) if the daemon goes silent; sim run: 2.0
 
 io:                             # drivers.io.config (docs/protocols.md, "I/O coupler")
   backend: sim

@@ -14,10 +14,13 @@ conveyor:                       # drivers.conveyor.config.ConveyorConfig
   poll_period_s: 0.01           # status / photo-eye polling while index() or wait_photo_eye() wait
   max_speed_mm_s: 500.0
   acceleration_mm_s2: 1000.0
+  comm_timeout_s: 0.5           # drive's communication-loss watchdog (written to it); null = off
+  keepalive_period_s: 0.05      # status read while the belt runs; at most comm_timeout_s / 3
   register_map:
     control_word: 0             # holding: bit 0 run, bit 1 reverse, bit 7 fault reset
     speed_setpoint: 1           # holding: mm/s
     acceleration: 2             # holding: mm/s²
+    comm_timeout: 3             # holding: 10 ms per count, 0 = off; expiry while running → fault 0x7520
     status_word: 0              # input: bit 0 running, bit 1 at speed, bit 3 fault, bit 7 remote
     actual_speed: 1             # input: mm/s, int16
     position: 2                 # input 2-3: uint32, 0.1 mm per count

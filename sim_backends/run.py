@@ -64,7 +64,7 @@ FEED_CLEAR_Y_MM = -300.0
 CLOTHS = 12
 RELAXED_TIMEOUTS = {
     "io": {"timeout_s": 1.0, "watchdog_s": 3.0, "keepalive_period_s": 0.3},
-    "conveyor": {"timeout_s": 1.5},
+    "conveyor": {"timeout_s": 1.5, "comm_timeout_s": 2.0},
     "servo": {"heartbeat_timeout_s": 2.0, "sdo_timeout_s": 1.0, "connect_timeout_s": 10.0,
               "following_error_window_rad": 0.2},
 }
