@@ -165,11 +165,9 @@ def test_ci_soak_duplicates_nothing_is_safe_and_covers_every_fault(ci_soak):
     assert any(line.startswith("[") and "placed" in line for line in lines)
 
 
-# Known failures found by the soak (reported to the lead, docs/reliability.md "Findings"): an
-# item left in the model station's photo-eye beam, or carried on by a belt whose stop command
-# failed (a Modbus exception at the stop), rides past without a ledger record.
-@pytest.mark.xfail(reason="cell: arrivals lost after a failed conveyor stop / a SIGKILL during the arrival run",
-                   strict=False)
+# The first soaks lost arrivals (an item left in the arrival beam by an abort, a failed belt
+# stop, a SIGKILL during the arrival run); fixed in the cycle (fc82d54) and the conveyor's
+# communication watchdog (63cd987).
 @pytest.mark.timeout(600)
 def test_ci_soak_loses_nothing(ci_soak):
     summary = ci_soak[0]["summary"]
