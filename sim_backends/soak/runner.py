@@ -403,6 +403,14 @@ class Soak:
         belt = float(cycle.get("belt_speed_mm_s", 250.0))
         cycle["belt_speed_mm_s"] = round(min(belt, self.options.belt_real_mm_s / self.speed), 1)
         data["cycle"] = cycle
+        # The drive's communication watchdog runs in PLANT time, the driver's keep-alives
+        # in real time: K × the configured period keeps the real cell's real-time margin
+        # (at K = 4, 0.5 s plant is 0.125 s real, less than a stall on a loaded machine).
+        conveyor = dict(data.get("conveyor") or {})
+        timeout = conveyor.get("comm_timeout_s", 0.5)
+        if timeout:
+            conveyor["comm_timeout_s"] = round(min(float(timeout) * self.speed, 655.0), 3)
+        data["conveyor"] = conveyor
         config_path.write_text(yaml.safe_dump(data, sort_keys=False))
 
     def shutdown(self) -> None:
