@@ -468,12 +468,16 @@ class Soak:
 
     def match_arrivals(self) -> None:
         """Which plant item a new ledger record is: the fed item of this box set
-        that had just blocked the model station's photo-eye when the record was
-        added (the most downstream unmatched item on the belt between the entry
-        and just past the eye, in the poll nearest the record's ``arrived_at``).
-        Order alone is not enough: an arrival the daemon missed while it was
-        down, or a photo-eye edge without an item, would shift every later pair."""
-        fed = {f.plant_id for f in self.shift_items()}
+        that was arriving when the record was added -- the most downstream
+        unmatched fed item on the belt in the poll nearest the record's
+        ``arrived_at`` (the feeder puts an item on the belt only when every item
+        there has its record, so there is one).  When the plant caught up after
+        a stall of its process, the item may already be past the model station
+        (the edge came late), or off the belt: then the earliest unmatched fed
+        item.  Order alone is not enough: an arrival the daemon missed while it
+        was down would shift every later pair."""
+        shift = self.shift_items()
+        fed = {f.plant_id for f in shift}
         taken = set(self.match.values())
         for record in self.records:
             if record.item_id in self.match or record.item_id in self.unmatched:
@@ -486,9 +490,13 @@ class Soak:
                 continue
             _, seen = min(self.track, key=lambda entry: abs(entry[0] - arrived))
             candidates = [(y, pid) for pid, (state, y) in seen.items()
-                          if pid in fed and pid not in taken and state == "on_belt" and ENTRY_Y_MM - 100 <= y <= -700.0]
-            if candidates:
-                plant_id = max(candidates)[1]
+                          if pid in fed and pid not in taken and state == "on_belt"]
+            plant_id = max(candidates)[1] if candidates else None
+            if plant_id is None:
+                states = {pid: state for pid, (state, _) in seen.items()}
+                plant_id = next((f.plant_id for f in shift if f.plant_id not in taken
+                                 and states.get(f.plant_id) not in (None, "removed_by_operator")), None)
+            if plant_id is not None:
                 self.match[record.item_id] = plant_id
                 taken.add(plant_id)
             else:
