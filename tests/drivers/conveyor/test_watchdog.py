@@ -167,10 +167,11 @@ def test_a_drive_without_the_register_refuses_to_run_with_a_clear_error(make_dri
     assert not plant.belt.run
 
 
-def test_the_keepalive_holds_the_belt_at_8x_real_time_with_the_sim_run_timeout():
-    """`sim run` relaxes comm_timeout_s to 2.0 (plant) s: at K = 8 that is 0.25 real s,
-    the default keep-alive (0.05 s) fits about 4 gaps of its own into it."""
-    plant = Plant(SimClock(speed=8.0))
+def test_the_keepalive_holds_the_belt_at_4x_real_time_with_the_sim_run_timeout():
+    """`sim run` relaxes comm_timeout_s to 2.0 (plant) s: at K = 4 that is 0.5 real s, ten
+    default keep-alive periods (0.05 s).  K = 8 and more: bench/conveyor_keepalive.py (a host
+    stall, not the driver, sets that limit, so it is measured, not asserted)."""
+    plant = Plant(SimClock(speed=4.0))
     plant.add("belt", Belt())
     plant.start()
     try:
@@ -178,7 +179,7 @@ def test_the_keepalive_holds_the_belt_at_8x_real_time_with_the_sim_run_timeout()
             conveyor = ModbusConveyor(ConveyorConfig(backend="modbus-tcp", url=service.url, comm_timeout_s=2.0))
             try:
                 conveyor.start(100.0)
-                time.sleep(1.5)  # 12 plant seconds, 6 watchdog periods
+                time.sleep(1.5)  # 6 plant seconds, 3 watchdog periods
                 assert plant.belt.running and plant.belt.comm_loss_trips == 0
                 conveyor.stop()
             finally:
