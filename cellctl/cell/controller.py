@@ -386,7 +386,9 @@ class CellController:
             if not state.connected:
                 faults[name] = "no heartbeat: the drive does not answer on the bus"
             elif state.fault_code or state.power_state.name == "FAULT":
-                faults[name] = f"0x{state.fault_code:04X} {state.fault_text}" if state.fault_code else "fault"
+                faults[name] = (f"0x{state.fault_code:04X} {state.fault_text}"
+                                if state.fault_code and not state.fault_text.startswith("error code")
+                                else state.fault_text if state.fault_code else "fault")
         return faults
 
     def final_items(self) -> list:

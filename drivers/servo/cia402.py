@@ -110,6 +110,12 @@ ERROR_MESSAGES = {
     ERROR_FOLLOWING: "following error too large",
     ERROR_POSITION_LIMIT: "position limit exceeded",
     ERROR_STO: "safe torque off (E-stop chain opened while enabled)",
+    # CiA 402 / CiA 301 error code classes a drive commonly reports (0x603F, EMCY).
+    0x2310: "continuous over-current (motor or cable)",
+    0x3210: "DC link over-voltage",
+    0x3220: "DC link under-voltage",
+    0x4310: "drive over-temperature",
+    0x7305: "incremental encoder 1 broken",
 }
 
 # --- COB-IDs (CiA 301 predefined connection set)
