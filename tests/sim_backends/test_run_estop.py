@@ -56,18 +56,32 @@ def test_estop_during_a_step_then_reset(tmp_path, step):
             sim.post("/safety", {"reset_button": True})
             time.sleep(0.3)
             sim.post("/safety", {"reset_button": False})
-            try:
-                controller.start_production(timeout_s=3)
-            except SupervisorError as err:
-                # An item still in the pads (E-stop keeps the valves open) blocks
-                # Start until the operator releases it.
-                seen["start_refused"] = str(err)
-                io = controller.devices.io
-                io.set_valves([1, 2, 3, 4], False)
-                io.set_output("blow_off", True)
-                time.sleep(0.3)
-                io.set_output("blow_off", False)
-                wait_for(lambda: not any(io.read_inputs().vacuum), 10, "the pads to let go")
+            for _ in range(3):
+                try:
+                    controller.start_production(timeout_s=3)
+                    break
+                except SupervisorError as err:
+                    seen.setdefault("start_refused", "")
+                    seen["start_refused"] += str(err)
+                    if "still hold an item" in str(err):
+                        # An item still in the pads (E-stop keeps the valves open)
+                        # blocks Start until the operator releases it.
+                        io = controller.devices.io
+                        io.set_valves([1, 2, 3, 4], False)
+                        io.set_output("blow_off", True)
+                        time.sleep(0.3)
+                        io.set_output("blow_off", False)
+                        wait_for(lambda: not any(io.read_inputs().vacuum), 10, "the pads to let go")
+                    elif "photo-eye beam" in str(err):
+                        # The flagged item still lies at the model station: the
+                        # operator takes it off the belt (as the attention list says).
+                        for item in sim.truth()["items"]:
+                            if item["state"] == "on_belt" and abs(item["y_mm"] + 900.0) < 200.0:
+                                sim.delete(f"/items/{item['id']}")
+                                seen["taken_off_the_belt"] = item["id"]
+                    else:
+                        raise
+            else:
                 controller.start_production(timeout_s=60)
             seen["resumed"] = controller.machine.state.title
         except BaseException as err:  # reported by the test thread
@@ -91,6 +105,8 @@ def test_estop_during_a_step_then_reset(tmp_path, step):
         assert first.placed_in_own_box, first
     else:
         assert first.ledger_state == "needs_attention", first
+    if "taken_off_the_belt" in seen:  # flagged at the model station: Start named it, the operator took it away
+        assert step == "index" and first.plant_state == "removed_by_operator", (seen, first)
     if step == "place":  # the item was in the pads: Start waited for the operator
         assert "still hold an item" in seen.get("start_refused", ""), seen
     assert seen["resumed"] == "Execute"
