@@ -4,6 +4,7 @@ N = 1..W of a daemon's life with one (or two) items, before and after COMMIT
 
     .venv/bin/python bench/ledger_crash.py [--items 1|2] [--speed 2] [--when before,after]
                                            [--first 1] [--last W] [--out DIR] [--no-doc]
+                                           [--merge EARLIER.json] | --render RUN.json
 
 One ``cellctl sim serve`` and one ledger for the run.  A traced daemon life
 without a kill gives the write points: the session row, ``recover()``, the
@@ -37,34 +38,55 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tests.cellctl.daemon.test_ledger_crash import CrashCell, DaemonRun, RoundResult, _items, _trace  # noqa: E402
+from cellctl.errors import CellError  # noqa: E402
+
+from tests.cellctl.daemon.test_ledger_crash import (  # noqa: E402
+    CrashCell,
+    DaemonRun,
+    RoundResult,
+    _items,
+    _trace,
+    integrity_check,
+)
 
 HEADING = "## Ledger crash safety"
 DOC = ROOT / "docs" / "reliability.md"
 
 
-def traced_life(cell: CrashCell, items: int, timeout_s: float = 180.0) -> list[dict[str, Any]]:
-    """The write points of a life without a kill (the daemon stopped once the items are final)."""
-    trace = cell.folder / "traced.trace.jsonl"
-    daemon = DaemonRun(cell, "traced", trace=trace)
-    try:
-        if not daemon.wait_ready():
-            raise SystemExit(f"the traced daemon did not start:\n{daemon.log_tail()}")
-        cell.production(daemon)
-        feed_items(cell, daemon, cell.ledger_path, items, timeout_s, wait_final=True)
-        with daemon.client() as client:  # the operator's Stop: its transitions end the life
-            client.wait(client.call({"cmd": "stop"})["serial"], 30.0)
-        time.sleep(1.0)  # the recorder thread commits them
-    finally:
-        daemon.close()
-        cell.clean_plant()
-    return _trace(trace)
+def traced_life(cell: CrashCell, items: int, timeout_s: float = 180.0, tries: int = 3) -> list[dict[str, Any]]:
+    """The write points of a normal life without a kill: the items placed, then the
+    operator's Stop (a life whose item the loaded machine rejected is traced again)."""
+    for attempt in range(1, tries + 1):
+        trace = cell.folder / f"traced-{attempt}.trace.jsonl"
+        before = {r["item_id"] for r in _items(cell.ledger_path)} if cell.ledger_path.exists() else set()
+        daemon = DaemonRun(cell, f"traced-{attempt}", trace=trace)
+        try:
+            if not daemon.wait_ready():
+                raise SystemExit(f"the traced daemon did not start:\n{daemon.log_tail()}")
+            try:
+                cell.production(daemon)
+                feed_items(cell, daemon, cell.ledger_path, items, timeout_s, wait_final=True)
+                with daemon.client() as client:  # the operator's Stop: its transitions end the life
+                    client.wait(client.call({"cmd": "stop"})["serial"], 30.0)
+                time.sleep(1.0)  # the recorder thread commits them
+            except CellError as err:  # an abort on the loaded machine: not a normal life
+                print(f"traced life {attempt}: {err}", flush=True)
+                continue
+        finally:
+            daemon.close()
+            cell.clean_plant()
+        new = [r for r in _items(cell.ledger_path) if r["item_id"] not in before]
+        if len(new) == items and all(r["state"] == "placed" for r in new):
+            return _trace(trace)
+        print(f"traced life {attempt}: items ended {[r['state'] for r in new]}; tracing again", flush=True)
+    raise SystemExit(f"no normal life in {tries} tries (items not placed on this machine)")
 
 
 def feed_items(cell: CrashCell, daemon: DaemonRun, ledger: Path, items: int, timeout_s: float,
                wait_final: bool = False) -> int:
     """Feed ``items``, the next one once the previous is final in the ledger; returns how many were fed."""
     fed = 0
+    before = {r["item_id"] for r in _items(ledger)} if ledger.exists() else set()
     deadline = time.monotonic() + timeout_s
     while fed < items and daemon.process.poll() is None:
         cell.feed()
@@ -72,7 +94,7 @@ def feed_items(cell: CrashCell, daemon: DaemonRun, ledger: Path, items: int, tim
         if fed == items and not wait_final:
             break
         while daemon.process.poll() is None and time.monotonic() < deadline:
-            records = _items(ledger) if ledger.exists() else []
+            records = [r for r in _items(ledger) if r["item_id"] not in before] if ledger.exists() else []
             if len(records) >= fed and records[fed - 1]["state"] in ("placed", "rejected", "needs_attention"):
                 break
             time.sleep(0.2)
@@ -80,9 +102,12 @@ def feed_items(cell: CrashCell, daemon: DaemonRun, ledger: Path, items: int, tim
 
 
 def run_point(cell: CrashCell, spec: str, items: int, timeout_s: float, next_spec: str | None,
-              ledger: Path | None = None, stop_at_end: bool = False) -> RoundResult:
+              ledger: Path | None = None, stop_at_end: bool = False, resume: bool = False,
+              feed: bool = True) -> RoundResult:
     """One kill round; ``stop_at_end``: the operator stops the machine once the
-    items are final (the write is one of the Stop's transitions)."""
+    items are final (the write is one of the Stop's transitions); ``resume``: a
+    kill before an arrival's COMMIT, the restarted daemon is started and must
+    record that item (CrashCell.round)."""
     def feed_all(daemon: DaemonRun) -> None:
         feed_items(cell, daemon, ledger or cell.ledger_path, items, timeout_s, wait_final=stop_at_end)
         if stop_at_end and daemon.process.poll() is None:
@@ -90,12 +115,15 @@ def run_point(cell: CrashCell, spec: str, items: int, timeout_s: float, next_spe
                 client.call({"cmd": "stop"})
             daemon.wait_exit(30.0)
 
-    return cell.round(spec, feed=feed_all if ledger is None else False, ledger=ledger, timeout_s=timeout_s,
-                      next_kill_at=next_spec)
+    # No in-round retries: another item's life would shift the write numbers.
+    return cell.round(spec, feed=feed_all if ledger is None and feed else False, ledger=ledger,
+                      timeout_s=timeout_s, next_kill_at=None if resume else next_spec, resume=resume,
+                      max_retries=0)
 
 
-def judge(result: RoundResult, fed_total: int, unrecorded_total: int) -> dict[str, Any]:
-    """The round's verdict: what the operator finds after the restart."""
+def judge(result: RoundResult, expected: dict[str, Any] | None) -> dict[str, Any]:
+    """The round's verdict: what the operator finds after the restart.  ``expected``:
+    the traced life's write N (a kill elsewhere means the life went another way)."""
     fed = result.fed
     problems = []
     if result.returncode != -9:
@@ -104,12 +132,16 @@ def judge(result: RoundResult, fed_total: int, unrecorded_total: int) -> dict[st
         problems.append(f"integrity: {result.integrity}")
     killed = result.killed_at or {}
     arrival_uncommitted = killed.get("method") == "add_item" and result.point.endswith(":before")
-    expected_items = fed - (1 if arrival_uncommitted else 0)
-    if len(result.new_items) != expected_items:
-        problems.append(f"{len(result.new_items)} ledger records for {fed} fed item(s)"
-                        + (" (arrival not committed)" if arrival_uncommitted else ""))
-    if result.items_after != fed_total - unrecorded_total - (1 if arrival_uncommitted else 0):
-        problems.append(f"{result.items_after} records in the ledger for {fed_total} items fed so far")
+    if result.resumed:
+        problems.append(f"after the restart: {result.resumed}")
+    if len(result.new_items) != fed:
+        problems.append(f"{len(result.new_items)} ledger records for {fed} fed item(s)")
+    deviated = ""
+    if result.error and result.returncode is None:
+        deviated = result.error.splitlines()[0]
+    elif expected is not None and (killed.get("method"), killed.get("step")) != (expected["method"], expected["step"]):
+        deviated = (f"killed at {killed.get('method')}/{killed.get('step')}, not the traced life's "
+                    f"{expected['method']}/{expected['step']}")
 
     for item in result.new_items:
         if item["current_step"] is not None:
@@ -126,16 +158,15 @@ def judge(result: RoundResult, fed_total: int, unrecorded_total: int) -> dict[st
         "items": [{"state": i["state"], "attention": i["attention"], "box": i["box"]} for i in result.new_items],
         "plant_left": result.plant_left, "restart_state": result.restart_state, "real_s": result.real_s,
         "phases_s": result.phases_s, "retries": result.retries,
-        "unrecorded_item": arrival_uncommitted,
-        "unrecorded_item_left_in_cell": arrival_uncommitted and bool(result.plant_left),
-        "problems": problems,
+        "arrival_uncommitted": arrival_uncommitted,
+        "unrecorded_item": arrival_uncommitted and len(result.new_items) < fed,
+        "problems": problems, "deviated": deviated,
     }
 
 
 def describe(row: dict[str, Any]) -> str:
     if not row["items"]:
-        return "no item record" + (" (item left at the model station, unknown to the ledger)"
-                                   if row["unrecorded_item_left_in_cell"] else "")
+        return "no item record"
     parts = []
     for item in row["items"]:
         if item["state"] == "needs_attention":
@@ -143,7 +174,10 @@ def describe(row: dict[str, Any]) -> str:
             parts.append(f"needs_attention: {attention['step']} — {attention['reason']}")
         else:
             parts.append(item["state"] + (f" ({item['box']})" if item["box"] else ""))
-    return "; ".join(parts)
+    text = "; ".join(parts)
+    if row["arrival_uncommitted"]:
+        text += " (after Start: recorded from the blocked arrival beam)"
+    return text
 
 
 def render(rows: list[dict[str, Any]], meta: dict[str, Any]) -> str:
@@ -155,7 +189,8 @@ def render(rows: list[dict[str, Any]], meta: dict[str, Any]) -> str:
         f"Written by `{meta['command']}` on {meta['host']} ({meta['machine']}, Python {meta['python']}), "
         f"{meta['date']}; load average {meta['load']} on {meta['cpus']} cores shared with other work. "
         f"Plant speed K = {meta['speed']}; {meta['items']} item(s) per life (cloth No.1); "
-        f"W = {meta['writes']} writes in the traced life; real time {meta['real_s']:.0f} s.",
+        f"W = {meta['writes']} writes in the traced life; real time {meta['real_s']:.0f} s"
+        + (f"; rows of {meta['merged']}" if meta.get("merged") else "") + ".",
         "",
         "Issue 7: the daemon (the whole cell, `cellctl daemon` on `cellctl sim serve`) is SIGKILLed at its "
         "N-th ledger write, for every N = 1..W of its life and both before COMMIT (the statements ran) and "
@@ -191,17 +226,39 @@ def render(rows: list[dict[str, Any]], meta: dict[str, Any]) -> str:
         lines.append(f"| {n} | {when} | {name} | {row['integrity']} | {row['fed']} | {row['records']} | "
                      f"{describe(row)} | {left} | {'; '.join(row['problems']) or '-'} | "
                      f"{'; '.join('item fed again: ' + r for r in row['retries']) or '-'} |")
-    gaps = [r for r in rows if r["unrecorded_item_left_in_cell"]]
+    uncommitted = [r for r in rows if r["arrival_uncommitted"]]
     lines += ["", "### Findings", ""]
-    if gaps:
+    if uncommitted:
+        recorded = [r for r in uncommitted if not r["unrecorded_item"]]
+        ends = ", ".join(sorted({i["state"] for r in recorded for i in r["items"][-1:]}))
         lines.append(
-            f"* Killed before the COMMIT of `add_item` ({len(gaps)} kill(s)): the item has passed the model "
-            "station's photo-eye but the ledger never heard of it. Nothing in the file is wrong (the arrival "
-            "was not acknowledged), but after the restart the cycle waits for the next RISING edge of that "
-            "photo-eye (drivers/conveyor/base.py `wait_photo_eye`), which the item already blocking the beam "
-            "never gives: it would ride on unrecorded with the next item's arrival. Here the operator took it "
-            "away (`DELETE /items/<id>`). Reported to the lead: the cycle (not the ledger) should treat a "
-            "beam that is already blocked at the first arrival wait after a start-up as an arrival.")
+            f"* Killed before the COMMIT of `add_item` ({len(uncommitted)} kill(s)): the item had passed the "
+            "model station's photo-eye but the ledger had not recorded it (nor acknowledged it). The restarted "
+            "daemon, once the operator starts it, finds the beam already blocked and records the item then "
+            "(cellctl/supervisor/cycle.py `wait_arrival`, an edge that came while nobody watched): "
+            f"{len(recorded)} of {len(uncommitted)} recorded exactly once, ended {ends or '-'}.")
+        background = [r for r in recorded if "nothing differs from the background" in json.dumps(r["items"])]
+        if background:
+            lines.append(
+                f"* Of these, {len(background)} could not be modelled: \"model failed: item photo: no item found "
+                "on the belt (nothing differs from the background)\". The restarted cell takes the model "
+                "camera's background photo (the empty belt) at start-up (cellctl/cell/controller.py "
+                "`CellController._start`), and the unrecorded item lay in view then; the reason the operator "
+                "reads is wrong (the item is there), and every later item of that daemon is segmented "
+                "against a background that shows it. Not the ledger's: reported to the lead (take the "
+                "background when the model station is known empty, or again after such an arrival).")
+    totals = meta["totals"]
+    lines.append(
+        f"* The ledger of the run that wrote this section, at its end: {totals['ledger_records']} records "
+        f"({totals['unique']} distinct ids) for "
+        f"{totals['fed']} items fed in all (traced lives, kills, lives that went another way), "
+        f"{totals['mid_step']} left mid-step, integrity_check {totals['integrity']}.")
+    if meta["deviated"]:
+        lines.append(
+            f"* {len(meta['deviated'])} kill round(s) were run again because the life went another way on the "
+            "loaded machine before write N (the cycle rejected or flagged the item, or the machine aborted: "
+            "that shifts the numbering): " + "; ".join(f"{d['point']}: {d['deviated']}" for d in meta["deviated"][:8])
+            + ("; …" if len(meta["deviated"]) > 8 else "") + ". Their ledger checks are in ledger_crash.json.")
     if meta.get("reset_retries"):
         lines.append(
             f"* {len(meta['reset_retries'])} time(s) the first Reset after a restart aborted and a Clear + Reset "
@@ -211,8 +268,10 @@ def render(rows: list[dict[str, Any]], meta: dict[str, Any]) -> str:
             "input up to the first frame end when it opens).")
     if problems:
         lines.append(f"* {len(problems)} kill(s) with a problem: see the table's last column.")
-    if not gaps and not problems and not meta.get("reset_retries"):
-        lines.append("* None: every kill left an intact ledger and an item state that says what happened.")
+    if not problems:
+        lines.append("* No kill damaged the ledger: after every one, integrity_check was ok, every fed item had "
+                     "exactly one record, none was left mid-step, and each one's state (final, or "
+                     "needs_attention with the step, the reason and the check) says what happened.")
     lines.append("")
     return "\n".join(lines)
 
@@ -234,24 +293,40 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--timeout", type=float, default=180.0, help="real seconds per round")
     parser.add_argument("--out", type=Path, default=None)
     parser.add_argument("--no-doc", action="store_true")
+    parser.add_argument("--merge", type=Path, default=None,
+                        help="ledger_crash.json of an earlier run: its rows for N < --first come first")
+    parser.add_argument("--render", type=Path, default=None,
+                        help="only write the section again from a finished run's ledger_crash.json")
     args = parser.parse_args(argv)
+    if args.render is not None:
+        saved = json.loads(args.render.read_text())
+        write_doc(render(saved["rows"], saved["meta"]))
+        print(f"wrote {DOC.relative_to(ROOT)}", flush=True)
+        return 0
     whens = [w for w in args.when.split(",") if w]
     folder = args.out or Path(tempfile.mkdtemp(prefix="cellctl-ledger-crash-"))
     folder.mkdir(parents=True, exist_ok=True)
     started = time.monotonic()
     cell = CrashCell(folder, speed=args.speed)
     rows: list[dict[str, Any]] = []
-    unrecorded = 0
 
-    def record(result: RoundResult, fresh: bool = False) -> None:
-        nonlocal unrecorded
-        row = judge(result, 0 if fresh else len(cell.fed), 0 if fresh else unrecorded)
+    attempts_deviated: list[dict[str, Any]] = []
+
+    def record(result: RoundResult, expected: dict[str, Any] | None, fresh: bool = False) -> bool:
+        """Keep the round's row; False when its life deviated (to be run again)."""
+        row = judge(result, expected)
         row["fresh_file"] = fresh
-        unrecorded += 1 if row["unrecorded_item"] else 0
+        damaged = row["integrity"] != "ok" or any("still in step" in p for p in row["problems"])
+        if row["deviated"] and not damaged:  # a damaged ledger is a finding whichever way the life went
+            attempts_deviated.append(row)
+            print(json.dumps({"point": row["point"], "deviated": row["deviated"]}), flush=True)
+            return False
         rows.append(row)
         print(json.dumps({k: row[k] for k in ("point", "write", "integrity", "records", "real_s", "problems")}),
               flush=True)
-        (folder / "ledger_crash.json").write_text(json.dumps({"life": life, "rows": rows}, indent=1))
+        (folder / "ledger_crash.json").write_text(json.dumps(
+            {"life": life, "rows": rows, "deviated": attempts_deviated}, indent=1))
+        return True
 
     life: list[dict[str, Any]] = []
     try:
@@ -265,18 +340,31 @@ def main(argv: list[str] | None = None) -> int:
             for n in range(1, len(migrations) + 1):
                 for when in whens:
                     record(run_point(cell, f"{n}:{when}", args.items, args.timeout, None,
-                                     ledger=folder / f"fresh-{n}-{when}.sqlite3"), fresh=True)
+                                     ledger=folder / f"fresh-{n}-{when}.sqlite3"), None, fresh=True)
         last = min(args.last or writes, writes)
         specs = [f"{n}:{when}" for n in range(args.first, last + 1) for when in whens]
         start_up = sum(1 for w in life if w["method"] in ("session_start", "recover"))
+        # Items are fed from the first arrival on (a kill at an earlier write leaves none on the belt).
+        first_arrival = min(i for i, w in enumerate(life, start=1) if w["method"] == "add_item")
         # After the items' last write: the transitions of the operator's Stop.
         last_item_write = max(i for i, w in enumerate(life, start=1) if w["item"] is not None)
         for index, spec in enumerate(specs):
             following = specs[index + 1] if index + 1 < len(specs) else None
             if following is not None and int(following.split(":")[0]) <= start_up:
                 following = None  # the restart itself would die there
-            record(run_point(cell, spec, args.items, args.timeout, following,
-                             stop_at_end=int(spec.split(":")[0]) > last_item_write))
+            n, _, when = spec.partition(":")
+            resume = when == "before" and life[int(n) - 1]["method"] == "add_item"
+            for attempt in range(3):
+                result = run_point(cell, spec, args.items, args.timeout, following if attempt == 0 else None,
+                                   stop_at_end=int(n) > last_item_write, resume=resume,
+                                   feed=int(n) >= first_arrival)
+                if record(result, life[int(n) - 1]):
+                    break
+        records = _items(cell.ledger_path)
+        totals = {"ledger_records": len(records), "fed": len(cell.fed),
+                  "unique": len({r["item_id"] for r in records}),
+                  "mid_step": sum(1 for r in records if r["current_step"] is not None),
+                  "integrity": integrity_check(cell.ledger_path)}
     finally:
         cell.close()
     meta = {
@@ -285,8 +373,15 @@ def main(argv: list[str] | None = None) -> int:
         "date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
         "load": " / ".join(f"{v:.1f}" for v in os.getloadavg()), "cpus": os.cpu_count(),
         "speed": args.speed, "items": args.items, "writes": writes, "real_s": time.monotonic() - started,
-        "reset_retries": list(cell.reset_retries),
+        "reset_retries": list(cell.reset_retries), "deviated": attempts_deviated, "totals": totals,
     }
+    if args.merge is not None:
+        earlier = json.loads(args.merge.read_text())
+        kept = [r for r in earlier["rows"] if r.get("fresh_file") or int(r["point"].split(":")[0]) < args.first]
+        rows[:0] = [r for r in kept if not (r.get("fresh_file") and args.first == 1)]
+        meta["deviated"] = earlier.get("deviated", []) + meta["deviated"]
+        meta["merged"] = f"N < {args.first} and the fresh files from {args.merge} (an earlier run, same harness)"
+    (folder / "ledger_crash.json").write_text(json.dumps({"life": life, "rows": rows, "meta": meta}, indent=1))
     section = render(rows, meta)
     (folder / "ledger_crash.md").write_text(section)
     if not args.no_doc:
