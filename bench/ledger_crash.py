@@ -261,11 +261,12 @@ def render(rows: list[dict[str, Any]], meta: dict[str, Any]) -> str:
             + ("; …" if len(meta["deviated"]) > 8 else "") + ". Their ledger checks are in ledger_crash.json.")
     if meta.get("reset_retries"):
         lines.append(
-            f"* {len(meta['reset_retries'])} time(s) the first Reset after a restart aborted and a Clear + Reset "
-            f"went through (first reason: {meta['reset_retries'][0]!r}). Not the ledger: the servo link's pty still "
-            "held the tail of an SLCAN frame that the killed daemon had begun to read, and the restarted "
-            "daemon's first read takes it for a frame. Reported to the lead (the SLCAN transport could drop "
-            "input up to the first frame end when it opens).")
+            f"* {len(meta['reset_retries'])} time(s) the first Reset after a restart aborted; Clear + Reset, or "
+            f"else a restart of the daemon, went through (first reason: {meta['reset_retries'][0]!r}). Not the "
+            "ledger: the servo link's pty still held the tail of an SLCAN frame that the killed daemon had "
+            "begun to read; the restarted daemon takes it for a frame and its link keeps failing with that "
+            "line. Reported to the lead (the SLCAN transport could drop input up to the first frame end when "
+            "it opens).")
     if problems:
         lines.append(f"* {len(problems)} kill(s) with a problem: see the table's last column.")
     if not problems:
