@@ -242,7 +242,7 @@ class CellController:
         d.open()
         self._opened = True
         d.io.set_output("compressor", True)
-        background = d.model_camera.grab()  # the empty belt under the model camera
+        background = self._belt_background()
         calibration = self.config.camera_calibration()
         kin = Pa10Kinematics(self.config.arm_config())
         self.arm = MotionArm(d.servo, kin, cycle_config, speed_fraction=self.speed_fraction)
@@ -395,6 +395,39 @@ class CellController:
         return self.ledger.items(states=(ItemState.PLACED, ItemState.REJECTED, ItemState.NEEDS_ATTENTION))
 
     # -- internals ---------------------------------------------------------------
+
+    def _belt_background(self) -> Any:
+        """The empty belt under the model camera, for the photo models.
+
+        After a restart an item may still lie at the model station: then the
+        last background taken on an empty belt (kept in ``photo_dir``) is used,
+        not a photo with the item in it (every model would be cut against it)."""
+        import cv2
+
+        from cellctl.supervisor.cycle import CycleConfig as SupervisorCycleConfig
+        from cellctl.supervisor.vision_adapter import _write_atomically
+
+        saved = self.photo_dir / "background.png"
+        eye = SupervisorCycleConfig().arrival_photo_eye
+        try:
+            occupied = bool(self.devices.conveyor.photo_eyes()[eye])
+        except (CellError, KeyError) as err:
+            log.warning("background_eye_unreadable", error=str(err))
+            occupied = True
+        if occupied and saved.is_file():
+            image = cv2.imread(str(saved), cv2.IMREAD_COLOR)
+            if image is not None:
+                log.warning("background_from_file", reason=f"an item lies in the {eye} beam", path=str(saved))
+                return image
+        frame = self.devices.model_camera.grab()
+        if occupied:
+            log.warning("background_with_item", reason=f"an item lies in the {eye} beam and no saved background")
+            return frame
+        ok, encoded = cv2.imencode(".png", getattr(frame, "image", frame))
+        if ok:
+            self.photo_dir.mkdir(parents=True, exist_ok=True)
+            _write_atomically(saved, encoded.tobytes())
+        return frame
 
     def _timed_sleep(self, seconds: float) -> None:
         started = time.perf_counter()

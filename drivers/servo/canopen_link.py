@@ -85,6 +85,9 @@ class TolerantSlcanBus(slcanBus):
 
     def __init__(self, *args, on_garbage=None, **kwargs) -> None:
         self._on_garbage = on_garbage
+        # The first line after opening may be the tail of a frame that a
+        # previous reader (a killed controller) left half read in the port.
+        self._synced = False
         super().__init__(*args, **kwargs)
 
     def _read(self, timeout):
@@ -101,6 +104,9 @@ class TolerantSlcanBus(slcanBus):
                     if byte == 0x0D or byte == 0x07:
                         line = buffer[: i + 1].decode("ascii", "replace")
                         del buffer[: i + 1]
+                        synced, self._synced = self._synced, True
+                        if not synced and not is_frame_line(line):
+                            return None  # a previous reader's half frame: not garbage on the bus
                         if line[0] in _FRAME_HEADS and not is_frame_line(line):
                             if self._on_garbage is not None:
                                 self._on_garbage(f"malformed SLCAN line {line[:32]!r}")

@@ -151,6 +151,10 @@ def loop_bus():
     garbage: list[str] = []
     bus = TolerantSlcanBus(channel="loop://", sleep_after_open=0, on_garbage=garbage.append)
     bus.serialPortOrig.reset_input_buffer()  # the "O\r" the bus wrote to its own loop
+    # The first line after opening is taken as a previous reader's tail (dropped
+    # silently): one empty line syncs the fresh port, so every example counts.
+    bus.serialPortOrig.write(b"\r")
+    bus.recv(timeout=0)
     try:
         yield bus, garbage
     finally:
@@ -203,3 +207,22 @@ def test_bus_passes_only_what_the_line_says(loop_bus, line):
     (msg,) = messages
     assert msg.dlc == dlc and msg.is_extended_id == (text[0] in "TR")
     assert bytes(msg.data) == bytes.fromhex(payload)
+
+
+def test_a_previous_readers_half_frame_at_open_is_dropped_not_reported():
+    """A killed controller leaves a frame half read in the port: the next one's
+    first line is that frame's tail, which says nothing about the bus."""
+    garbage: list[str] = []
+    bus = TolerantSlcanBus(channel="loop://", sleep_after_open=0, on_garbage=garbage.append)
+    try:
+        port = bus.serialPortOrig
+        port.reset_input_buffer()  # the "O\r" the bus wrote to its own loop
+        port.write(b"020008\r" + encode_frame(0x701, b"\x05"))
+        received = _receive_all(bus)
+        assert [(m.arbitration_id, bytes(m.data)) for m in received] == [(0x701, b"\x05")]
+        assert garbage == []
+        port.write(b"t1238AB\r")  # after the first line, garbage is garbage again
+        _receive_all(bus)
+        assert len(garbage) == 1
+    finally:
+        bus.shutdown()
