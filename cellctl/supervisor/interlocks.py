@@ -321,6 +321,7 @@ class InterlockLoop:
 
     def tick(self) -> InterlockResult:
         started = time.perf_counter()
+        unreadable = ""
         try:
             inputs = self._read()
         except Exception as err:  # fail safe: an unreadable input is an open chain
@@ -328,7 +329,11 @@ class InterlockLoop:
             self.stats.last_error = f"inputs unreadable: {err}"
             log.error("interlock_inputs_unreadable", error=str(err))
             inputs = FAIL_SAFE
+            unreadable = str(err)
         result = self.logic.update(inputs, self.machine.state, self._clock())
+        if unreadable and result.commands:
+            # Say why: the operator looks for a pressed E-stop otherwise.
+            result = result._replace(reason=f"safety inputs unreadable, treated as an open E-stop chain ({unreadable})")
         if self._apply is not None:
             try:
                 self._apply(result)

@@ -612,11 +612,8 @@ def test_sigkill_at_a_write_point_then_restart(campaign, point):
     if point.arrival_uncommitted:
         assert result.resumed == "", result.resumed
         assert item["state"] in (*FINAL, "needs_attention"), item
-        if item["state"] != "placed" and "nothing differs from the background" in str(item["attention"]):
-            # Reported to the lead: CellController.start grabs the model camera's
-            # background photo (the empty belt) while this item lies in view.
-            pytest.xfail("the restarted cell took its background photo with the unrecorded item under "
-                         "the model camera: the model step finds nothing and flags the item")
+        # The restarted cell cuts the model against the saved empty-belt background,
+        # not a photo with this item in view (CellController._belt_background).
         assert item["state"] == "placed", item
         return
     if point.final:

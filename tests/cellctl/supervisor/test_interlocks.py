@@ -190,6 +190,9 @@ def test_unreadable_inputs_fail_safe():
     result = loop.tick()
     assert result.outputs.safe_stop and machine.state is S.ABORTING
     assert loop.stats.read_failures == 1 and "Modbus timeout" in loop.stats.last_error
+    # The abort says the inputs were unreadable, not that someone pressed an E-stop.
+    assert result.reason.startswith("safety inputs unreadable, treated as an open E-stop chain")
+    assert "Modbus timeout" in result.reason
     loop.close()
 
 
