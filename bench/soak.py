@@ -180,6 +180,21 @@ def _findings(report: dict) -> list[str]:
             hits = by_item.get(plant_id) or ["no injected fault named it"]
             lines.append(f"* {text} — {'; '.join(hits)}")
         lines.append("")
+        unseen = [t for t in lost if "no ledger record" in t]
+        quiet = [t for t in unseen if not by_item.get(t.split("(", 1)[1].split(")", 1)[0])]
+        if unseen:
+            lines.append(f"{len(unseen)} item(s) rode the whole belt into the reject bin without a ledger record, "
+                         f"{len(quiet)} of them with no injected fault in their arrival: the cell missed the "
+                         "arrival.  Suspected (not proven): the simulator's catch-up after a CPU stall (below) "
+                         "moves the item past the photo-eye between two polls, and the belt's next runs carry it "
+                         "on; open for the lead.")
+            lines.append("")
+        dropped = [t for t in lost if "ledger says placed" in t]
+        if dropped:
+            lines.append(f"{len(dropped)} item(s) recorded as placed that the plant has elsewhere: after a vacuum "
+                         "leak while carrying the item fell, yet the place was confirmed (a released item and a "
+                         "lost one both read \"no vacuum\"); open for the lead.")
+            lines.append("")
     refed = s.get("operator_refed_unseen_arrivals", 0)
     lines.append(f"Unseen arrivals the operator put back at the entry (workaround, see below): {refed}.")
     lines.append("")
