@@ -366,6 +366,10 @@ class PickCycle:
         self.ledger.begin_step(item_id, "place", box=box)
         with self._step(item_id, "place"):
             self.arm.move_to_box(box)
+            # "No vacuum" after the release cannot tell a released item from one
+            # that fell on the way (a leak): look before opening the valves.
+            vacuum = self.io.read_inputs().vacuum
+            fell = not any(vacuum[p - 1] for p in c.pads)
             self.io.set_valves(c.pads, False)
             self.io.set_output(c.blow_off_output, True)
             try:
@@ -377,6 +381,8 @@ class PickCycle:
                 released = ""
             except DriverTimeoutError as err:
                 released = f"release not confirmed: {err}"
+            if fell:
+                released = f"no pad held the item over {box}: it fell during the transfer"
         self.ledger.end_step(item_id, "place", ok=not released, detail=released)
         self.arm.move_to_observation()
 

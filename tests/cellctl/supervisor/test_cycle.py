@@ -324,3 +324,12 @@ def test_a_resumed_held_item_no_longer_in_the_pads_is_flagged_not_placed(setup):
     record = cycle.run_item("shirt-1")
     assert record.state is I.NEEDS_ATTENTION and record.attention_step == "place"
     assert "to_box" not in cell.names()
+
+
+def test_an_item_that_fell_during_the_transfer_is_flagged_not_placed(setup):
+    cycle, cell = setup(poses=[NEAR])
+    item = cycle.wait_arrival("shirt-1")
+    cell.on_call = lambda name: setattr(cell, "held", False) if name == "to_box" else None  # a leak on the way
+    record = cycle.run_item(item.item_id)
+    assert record.state is I.NEEDS_ATTENTION and record.attention_step == "place"
+    assert "fell during the transfer" in record.attention_reason
