@@ -549,7 +549,7 @@ def _selected(request, name: str) -> bool:
 @pytest.fixture(scope="module")
 def campaign(tmp_path_factory, request):
     chosen = {item.callspec.params["point"] for item in request.session.items
-              if item.module is request.module and hasattr(item, "callspec") and "point" in item.callspec.params}
+              if getattr(item, "module", None) is request.module and hasattr(item, "callspec") and "point" in item.callspec.params}
     points = [p for p in POINTS if p in chosen]
     done = Campaign(tmp_path_factory.mktemp("ledger-crash"))
     cell = CrashCell(done.folder)
