@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Protocol, runtime_checkable
 
 from cellctl.daemon.attention import operator_attention
-from cellctl.errors import SupervisorError
+from cellctl.errors import CellError, SupervisorError
 from cellctl.logs import get_logger
 from cellctl.supervisor.packml import (
     STATE_COMPLETE,
@@ -70,23 +70,7 @@ class Controller(Protocol):
 
     def status(self) -> dict[str, Any]: ...
     def command(self, name: str, **args: Any) -> int: ...
-    def resolve_item(self, item_id: str, outcome: str, note: str) -> int:
-        """The operator's decision for an item that needs attention (ledger ``resolve``)."""
-        ledger = self.cell.ledger if self.cell is not None else self.ledger
-        if ledger is None:
-            raise SupervisorError("this daemon runs without the item ledger")
-        if outcome not in ("placed", "rejected"):
-            raise SupervisorError(f"outcome {outcome!r} is not one of placed, rejected")
-        from cellctl.errors import CellError
-
-        try:
-            ledger.resolve(item_id, outcome, note)
-        except KeyError as err:
-            raise SupervisorError(f"no item {item_id!r} in the ledger") from err
-        except CellError as err:
-            raise SupervisorError(str(err)) from err
-        return self._immediate(f"resolve {item_id} as {outcome}")
-
+    def resolve_item(self, item_id: str, outcome: str, note: str) -> int: ...
     def wait(self, serial: int, timeout_s: float) -> dict[str, Any]: ...
     def items(self, limit: int = 100) -> list[dict[str, Any]]: ...
     def logs(self, lines: int = 50) -> list[dict[str, Any]]: ...
@@ -303,13 +287,9 @@ class PackMLController:
             raise SupervisorError("this daemon runs without the item ledger")
         if outcome not in ("placed", "rejected"):
             raise SupervisorError(f"outcome {outcome!r} is not one of placed, rejected")
-        from cellctl.errors import CellError
-
         try:
             ledger.resolve(item_id, outcome, note)
-        except KeyError as err:
-            raise SupervisorError(f"no item {item_id!r} in the ledger") from err
-        except CellError as err:
+        except CellError as err:  # unknown item, or not one that needs attention
             raise SupervisorError(str(err)) from err
         return self._immediate(f"resolve {item_id} as {outcome}")
 
