@@ -73,17 +73,19 @@ class Timed:
 
 
 class FeedingBelt:
-    """The cycle's belt: arrival runs the conveyor until the photo-eye's edge,
-    then stops it (the model photo is taken of a standing item); index is the
-    driver's own."""
+    """The cycle's belt: arrival runs the conveyor to the photo-eye's rising
+    edge, where the drive stops it (the model photo is taken of a standing
+    item; ``ConveyorDriver.run_to_photo_eye``); index is the driver's own."""
 
     def __init__(self, conveyor: Any, speed_mm_s: float) -> None:
         self.conveyor = conveyor
         self.speed_mm_s = speed_mm_s
 
     def wait_photo_eye(self, name: str, edge: str = "rising", timeout_s: float = 10.0) -> Any:
-        self.conveyor.start(self.speed_mm_s)
         try:
+            if edge == "rising":
+                return self.conveyor.run_to_photo_eye(name, self.speed_mm_s, timeout_s)
+            self.conveyor.start(self.speed_mm_s)
             return self.conveyor.wait_photo_eye(name, edge, timeout_s)
         finally:
             self._stop()

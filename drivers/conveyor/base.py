@@ -13,9 +13,18 @@ really gone: killed, closed without ``stop()``, or a link that stays down.
 ``stop()`` ends the keep-alive *before* it writes, so a stop that fails on the
 link is backed by the drive's watchdog.  ``close()`` joins the thread.
 
-A backend fills seven small hooks (``_read_status``, ``_read_photo_eyes``,
-``_write_control``, ``_write_speed``, ``_write_acceleration``,
-``_write_comm_timeout``, ``_quiet_for_s``) and ``_close_link``.
+**Edges the host did not see.**  A poll loop misses a short blocked beam when
+the host stalls (an item passing the eye between two polls), and an item is
+carried on while the stop command is on its way.  Where the drive has them
+(``register_map.edge_counts``, ``register_map.stop_at_eye``), rising edges
+are read from the drive's own edge counters, and :meth:`run_to_photo_eye`
+arms the drive to stop the belt itself on the edge; without them the driver
+polls the beam's level as before.
+
+A backend fills nine small hooks (``_read_status``, ``_read_photo_eyes``,
+``_read_edge_counts``, ``_write_control``, ``_write_speed``,
+``_write_acceleration``, ``_write_comm_timeout``, ``_write_stop_at_eye``,
+``_quiet_for_s``) and ``_close_link``.
 
 Units are in the names: mm, mm/s, mm/s², seconds.
 """
@@ -30,7 +39,15 @@ from typing import Literal
 
 from cellctl.errors import DeviceFaultError, DriverError, DriverTimeoutError, InputError
 from cellctl.logs import get_logger
-from drivers.conveyor.codec import ConveyorFault, ConveyorStatus, comm_timeout_to_counts, counts_delta, fault_from_code
+from drivers.conveyor.codec import (
+    ConveyorFault,
+    ConveyorStatus,
+    comm_timeout_to_counts,
+    counts_delta,
+    edges_since,
+    fault_from_code,
+    stop_at_eye_value,
+)
 from drivers.conveyor.config import ConveyorConfig
 
 Edge = Literal["rising", "falling"]
@@ -59,6 +76,14 @@ class ConveyorDriver(ABC):
 
     @abstractmethod
     def _read_photo_eyes(self, deadline: float | None) -> dict[str, bool]: ...
+
+    @abstractmethod
+    def _read_edge_counts(self, deadline: float | None) -> dict[str, int]:
+        """Every photo-eye's rising-edge counter (only called when ``register_map.edge_counts`` is set)."""
+
+    @abstractmethod
+    def _write_stop_at_eye(self, value: int, deadline: float | None) -> None:
+        """Holding register stop_at_eye (0 = off; only called when ``register_map.stop_at_eye`` is set)."""
 
     @abstractmethod
     def _write_control(self, *, run: bool, reverse: bool, fault_reset: bool, deadline: float | None) -> None: ...
@@ -134,10 +159,23 @@ class ConveyorDriver(ABC):
                 self.last_keepalive_error = err
                 self._keepalive_stop.wait(period)  # do not hammer a dead link
 
-    def _run_command(self, *, reverse: bool, deadline: float | None) -> None:
+    def _run_command(self, *, reverse: bool, deadline: float | None, stop_at_eye: int | None = None) -> None:
         """The run bit, with the watchdog armed; a failed write ends the keep-alive
-        (a run command that did arrive is then ended by the drive's watchdog)."""
+        (a run command that did arrive is then ended by the drive's watchdog).
+
+        ``stop_at_eye``: the discrete-input address of the photo-eye whose rising
+        edge the drive stops at; every other run clears it (a stop armed by an
+        earlier, interrupted run must not cut an index move short)."""
         self._arm_watchdog(deadline)
+        address = self.config.register_map.stop_at_eye
+        if address is not None:
+            try:
+                self._write_stop_at_eye(stop_at_eye_value(stop_at_eye), deadline)
+            except DeviceFaultError as err:  # an exception reply: the drive has no such register
+                raise DeviceFaultError(
+                    f"{err}; the drive refuses register_map.stop_at_eye={address} (set stop_at_eye: null "
+                    "if it cannot stop on a photo-eye input itself)", device=self.name,
+                ) from err
         self._belt_commanded = True
         try:
             self._write_control(run=True, reverse=reverse, fault_reset=False, deadline=deadline)
@@ -327,27 +365,109 @@ class ConveyorDriver(ABC):
     def _travel_mm(self, start: ConveyorStatus, now: ConveyorStatus) -> float:
         return counts_delta(start.position_counts, now.position_counts) * self.config.register_map.position_mm_per_count
 
+    def _check_eye(self, name: str) -> None:
+        if name not in self.photo_eye_names:
+            raise InputError(f"{self.name}: unknown photo-eye {name!r}; known: {', '.join(self.photo_eye_names)}")
+
+    def _counts_edges(self) -> bool:
+        return self.config.register_map.edge_counts is not None
+
+    def _edge_counts(self, deadline: float | None) -> dict[str, int]:
+        try:
+            return self._read_edge_counts(deadline)
+        except DeviceFaultError as err:  # an exception reply: the drive has no such registers
+            raise DeviceFaultError(
+                f"{err}; the drive refuses register_map.edge_counts={self.config.register_map.edge_counts} "
+                "(set edge_counts: null if it does not count photo-eye edges)", device=self.name,
+            ) from err
+
     def wait_photo_eye(self, name: str, edge: Edge = "rising", timeout_s: float = 10.0) -> ConveyorStatus:
         """Wait for an edge of photo-eye ``name`` (rising = beam becomes blocked).
 
         An edge needs the opposite level first: if the beam is already blocked,
-        a rising edge is the next one after it clears.  Returns the drive status
-        read right after the edge (its ``position_mm`` locates the item).
+        a rising edge is the next one after it clears.  A rising edge is read
+        from the drive's edge counter where it has one (so an item that passed
+        the beam between two polls is not missed), else from the beam's level.
+        Returns the drive status read right after the edge (its ``position_mm``
+        locates the item).
         """
-        if name not in self.photo_eye_names:
-            raise InputError(f"{self.name}: unknown photo-eye {name!r}; known: {', '.join(self.photo_eye_names)}")
+        self._check_eye(name)
         if edge not in ("rising", "falling"):
             raise InputError(f"{self.name}: edge must be 'rising' or 'falling', got {edge!r}")
         timeout_s = self._check_timeout(timeout_s)
         deadline = time.monotonic() + timeout_s
-        wanted = edge == "rising"
         late = f"no {edge} edge of photo-eye {name!r} within {timeout_s:g} s"
+        if edge == "rising" and self._counts_edges():
+            baseline = self._polled(self._edge_counts, deadline, late)[name]
+            return self._wait_counted_edge(name, baseline, deadline, late)
         previous = self._polled(self._read_photo_eyes, deadline, late)[name]
+        return self._wait_level_edge(name, edge, previous, deadline, late)
+
+    def _wait_counted_edge(self, name: str, baseline: int, deadline: float, late: str) -> ConveyorStatus:
+        while True:
+            self._sleep_until_next_poll(deadline, late)
+            edges = edges_since(baseline, self._polled(self._edge_counts, deadline, late)[name])
+            if edges:
+                if edges > 1:  # more than one item passed since the wait began: the cycle sees only the first
+                    self._log.warning("photo_eye_several_edges", eye=name, edges=edges)
+                self._log.info("photo_eye_edge", eye=name, edge="rising", counted=True)
+                # Own short deadline: the edge is already seen, only its position is read.
+                return self._read_status(time.monotonic() + self.config.timeout_s)
+
+    def _wait_level_edge(self, name: str, edge: Edge, previous: bool, deadline: float, late: str) -> ConveyorStatus:
+        wanted = edge == "rising"
         while True:
             self._sleep_until_next_poll(deadline, late)
             level = self._polled(self._read_photo_eyes, deadline, late)[name]
             if level == wanted and previous != wanted:
                 self._log.info("photo_eye_edge", eye=name, edge=edge)
-                # Own short deadline: the edge is already seen, only its position is read.
                 return self._read_status(time.monotonic() + self.config.timeout_s)
             previous = level
+
+    def run_to_photo_eye(self, name: str, speed_mm_s: float, timeout_s: float = 10.0) -> ConveyorStatus:
+        """Run the belt forward until the next rising edge of photo-eye ``name``, and stop.
+
+        Where the drive has ``stop_at_eye`` it stops the belt on the edge itself,
+        so the item stands within the braking distance v²/(2a) past the beam
+        however late the host polls; the driver clears the run bit as well.  The
+        baseline of the edge counter is read before the run, so an edge that
+        comes before the first poll counts.  Returns the status read right after
+        the edge; on a timeout (no item came) or any error the belt is stopped
+        and the error raised.
+        """
+        self._check_eye(name)
+        if self._check_speed(speed_mm_s) <= 0:
+            raise InputError(f"{self.name}: speed_mm_s must be > 0 to run to a photo-eye, got {speed_mm_s!r}")
+        timeout_s = self._check_timeout(timeout_s)
+        deadline = time.monotonic() + timeout_s
+        late = f"no item at photo-eye {name!r} within {timeout_s:g} s"
+        counted = self._counts_edges()
+        if counted:
+            baseline = self._polled(self._edge_counts, deadline, late)[name]
+        else:
+            previous = self._polled(self._read_photo_eyes, deadline, late)[name]
+        self.set_speed(speed_mm_s, _deadline=deadline)
+        self._ready_to_run(deadline)
+        self._write_acceleration(round(self.config.acceleration_mm_s2), deadline)
+        self._run_command(reverse=False, deadline=deadline, stop_at_eye=self.config.register_map.photo_eyes[name])
+        self._log.info("conveyor_run_to_photo_eye", eye=name, speed_mm_s=speed_mm_s)
+        try:
+            if counted:
+                status = self._wait_counted_edge(name, baseline, deadline, late)
+            else:
+                status = self._wait_level_edge(name, "rising", previous, deadline, late)
+            self._belt_commanded = False
+            self._write_control(run=False, reverse=False, fault_reset=False,
+                                deadline=time.monotonic() + self.config.timeout_s * (self.config.retries + 1))
+        except BaseException:
+            # As index(): never leave the belt running; the drive's watchdog backs a failed stop.
+            # Then disarm the stop at the eye (every later run clears it as well).
+            self._belt_commanded = False
+            try:
+                self._write_control(run=False, reverse=False, fault_reset=False, deadline=time.monotonic() + self.config.timeout_s)
+                if self.config.register_map.stop_at_eye is not None:
+                    self._write_stop_at_eye(0, time.monotonic() + self.config.timeout_s)
+            except Exception:
+                pass
+            raise
+        return status

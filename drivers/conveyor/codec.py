@@ -113,6 +113,24 @@ def comm_timeout_from_counts(counts: int) -> float | None:
     return counts * COMM_TIMEOUT_S_PER_COUNT if counts else None
 
 
+def stop_at_eye_value(eye_address: int | None) -> int:
+    """Holding register stop_at_eye for the photo-eye at discrete input ``eye_address`` (None = off).
+
+    >>> stop_at_eye_value(1), stop_at_eye_value(None)
+    (2, 0)
+    """
+    return 0 if eye_address is None else eye_address + 1
+
+
+def edges_since(before: int, after: int) -> int:
+    """Rising edges counted between two reads of a uint16 edge counter (it wraps).
+
+    >>> edges_since(7, 8), edges_since(65535, 1), edges_since(4, 4)
+    (1, 2, 0)
+    """
+    return (after - before) & 0xFFFF
+
+
 def bit(word: int, number: int) -> bool:
     """Bit ``number`` of ``word``.
 

@@ -51,11 +51,19 @@ class ConveyorRegisterMap(BaseModel):
     speed_setpoint: int = Field(1, ge=0, le=65535)  # mm/s
     acceleration: int = Field(2, ge=0, le=65535)  # mm/s²
     comm_timeout: int = Field(3, ge=0, le=65535)  # 10 ms per count, 0 = off (communication-loss watchdog)
+    # Stop on a photo-eye's rising edge, done by the drive itself (a VFD's "stop
+    # on digital input"): 0 = off, n = the eye at discrete input n - 1; the drive
+    # clears it when it stops.  null = the drive has no such function.
+    stop_at_eye: int | None = Field(4, ge=0, le=65535)
     # input registers: status, actual speed, position (2 words), fault code
     status_word: int = Field(0, ge=0, le=65535)
     actual_speed: int = Field(1, ge=0, le=65535)  # mm/s, signed int16 (reverse < 0)
     position: int = Field(2, ge=0, le=65534)  # uint32 over 2 registers
     fault_code: int = Field(4, ge=0, le=65535)
+    # Rising edges of each photo-eye, counted by the drive (uint16, wraps): the
+    # eye at discrete input a is counted at input register edge_counts + a.  An
+    # edge between two polls is still seen.  null = the drive has no counters.
+    edge_counts: int | None = Field(5, ge=0, le=65535)
     position_high_word_first: bool = True
     position_mm_per_count: float = Field(0.1, gt=0)
     # discrete inputs
@@ -74,6 +82,23 @@ class ConveyorRegisterMap(BaseModel):
             if not 0 <= address <= 65535:
                 raise ValueError(f"photo-eye {name!r}: address {address} outside 0..65535")
         return value
+
+    @model_validator(mode="after")
+    def _counters_fit(self) -> "ConveyorRegisterMap":
+        if self.edge_counts is not None and self.edge_counts + max(self.photo_eyes.values()) > 65535:
+            raise ValueError(f"edge_counts {self.edge_counts} + photo-eye address {max(self.photo_eyes.values())} "
+                             "is beyond input register 65535")
+        if self.stop_at_eye is not None and self.stop_at_eye in (self.control_word, self.speed_setpoint,
+                                                                 self.acceleration, self.comm_timeout):
+            raise ValueError(f"stop_at_eye {self.stop_at_eye} is the address of another holding register")
+        return self
+
+    def edge_count_block(self) -> tuple[int, int] | None:
+        """(first address, count) of one read covering every photo-eye's edge counter; None without counters."""
+        if self.edge_counts is None:
+            return None
+        addresses = self.photo_eyes.values()
+        return self.edge_counts + min(addresses), max(addresses) - min(addresses) + 1
 
     def input_block(self) -> tuple[int, int]:
         """(first address, count) of one read covering every input register."""

@@ -40,6 +40,7 @@ class ModbusConveyor(ConveyorDriver):
         self._input_first, self._input_count = m.input_block()
         eyes = m.photo_eyes.values()
         self._eye_first, self._eye_count = min(eyes), max(eyes) - min(eyes) + 1
+        self._edge_block = m.edge_count_block()
         self._configured_link = 0  # transport.links_opened when comm_timeout was last written
         self._configure_lock = threading.Lock()
 
@@ -77,6 +78,16 @@ class ModbusConveyor(ConveyorDriver):
         bits = self.transport.read_discrete_inputs(self._eye_first, self._eye_count, deadline)
         self._configure_new_link()
         return {name: bits[address - self._eye_first] for name, address in self.config.register_map.photo_eyes.items()}
+
+    def _read_edge_counts(self, deadline):
+        first, count = self._edge_block
+        words = self.transport.read_input_registers(first, count, deadline)
+        self._configure_new_link()
+        m = self.config.register_map
+        return {name: int(words[m.edge_counts + address - first]) & 0xFFFF for name, address in m.photo_eyes.items()}
+
+    def _write_stop_at_eye(self, value, deadline):
+        self.transport.write_registers(self.config.register_map.stop_at_eye, [value], deadline)
 
     def _write_control(self, *, run, reverse, fault_reset, deadline):
         m = self.config.register_map

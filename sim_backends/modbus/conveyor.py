@@ -12,6 +12,11 @@ plant time: every request whose answer goes out intact restarts it
 (:meth:`answered`; a ``modbus_drop``/``modbus_garbage``/``modbus_disconnect``
 answer does not), and when it expires while the belt runs the belt ramps to a
 stop and latches fault 0x7520 (communication loss).
+
+Holding register stop_at_eye arms the drive's stop on a photo-eye's rising
+edge (n = the eye at discrete input n - 1, 0 = off; it reads back 0 once the
+drive has stopped); input registers edge_counts + a count the rising edges of
+the eye at discrete input a (``Belt.edge_counts``, counted in the plant step).
 """
 
 from __future__ import annotations
@@ -39,6 +44,8 @@ class ConveyorDatastore(PlantDatastore):
             m.acceleration: int(round(belt.acceleration_mm_s2)),
             m.comm_timeout: codec.comm_timeout_to_counts(belt.comm_timeout_s or None),
         }
+        if m.stop_at_eye is not None:
+            self.holding[m.stop_at_eye] = 0
         self.eye_addresses = {address: name for name, address in m.photo_eyes.items()}
 
     def _input_registers(self) -> dict[int, int]:
@@ -53,17 +60,24 @@ class ConveyorDatastore(PlantDatastore):
         counts = codec.position_to_counts(belt.position_mm, m.position_mm_per_count)
         first, second = codec.split_uint32(counts, m.position_high_word_first)
         speed = max(-0x8000, min(0x7FFF, round(belt.speed_mm_s)))
-        return {
+        registers = {
             m.status_word: status,
             m.actual_speed: codec.from_int16(speed),
             m.position: first,
             m.position + 1: second,
             m.fault_code: belt.fault_code & 0xFFFF,
         }
+        if m.edge_counts is not None:
+            for address, name in self.eye_addresses.items():
+                registers[m.edge_counts + address] = belt.edge_counts.get(name, 0) & 0xFFFF
+        return registers
 
     def read(self, table: str, address: int, count: int):
         if table == "holding":
             source = self.holding
+            if self.map.stop_at_eye is not None:  # the drive disarms it when it stops at the eye
+                armed = self.plant.belt.stop_at_eye
+                source[self.map.stop_at_eye] = 0 if armed is None else self._eye_value(armed)
         elif table == "input":
             source = self._input_registers()
         elif table == "discrete_inputs":
@@ -87,6 +101,11 @@ class ConveyorDatastore(PlantDatastore):
             return ExcCodes.ILLEGAL_ADDRESS
         if m.speed_setpoint in updates and updates[m.speed_setpoint] > belt.max_speed_mm_s:
             return ExcCodes.ILLEGAL_VALUE
+        if m.stop_at_eye is not None and m.stop_at_eye in updates:
+            value = updates[m.stop_at_eye]
+            if value and (value - 1) not in self.eye_addresses:
+                return ExcCodes.ILLEGAL_VALUE  # no photo-eye at that discrete input
+            belt.stop_at_eye = self.eye_addresses[value - 1] if value else None
         self.holding.update(updates)
         if m.speed_setpoint in updates:
             belt.command(speed_setpoint_mm_s=updates[m.speed_setpoint])
@@ -104,6 +123,9 @@ class ConveyorDatastore(PlantDatastore):
                 now_s=now_s,
             )
         return None
+
+    def _eye_value(self, name: str) -> int:
+        return next(address + 1 for address, eye in self.eye_addresses.items() if eye == name)
 
     def answered(self) -> None:
         # Outside plant.lock (the server's packet hook): one float store, in plant time.

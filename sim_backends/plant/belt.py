@@ -18,6 +18,22 @@ rising edge of the fault-reset bit when its cause is gone.
 >>> round(belt.speed_mm_s, 6), abs(belt.position_mm - 180.0) < 0.5, belt.at_speed
 (200.0, True, True)
 
+Every rising edge of a photo-eye is counted in ``edge_counts`` (the drive's
+counter inputs); with ``stop_at_eye`` armed the drive clears its run bit on
+that eye's next rising edge, in the plant step that sees it:
+
+>>> from types import SimpleNamespace
+>>> from sim_backends.plant.items import Items
+>>> p3 = Plant(); items = p3.add("items", Items()); b3 = p3.add("belt", Belt())
+>>> b3.stop_at_eye = "model_station"
+>>> b3.command(run=True, speed_setpoint_mm_s=200, acceleration_mm_s2=1000)
+>>> _ = items.load(SimpleNamespace(size_mm=(200.0, 100.0), thickness_mm=10.0), y_mm=-1200.0)
+>>> p3.advance_to(3.0)   # one catch-up; the host never polled
+>>> b3.edge_counts["model_station"], b3.run, b3.stop_at_eye, round(b3.speed_mm_s, 3)
+(1, False, None, 0.0)
+>>> abs(items.on_belt()[0].y_mm + items.on_belt()[0].footprint_half_extent_y_mm() - (-900.0)) < 25  # stopped at the beam
+True
+
 Communication-loss watchdog (holding register comm_timeout of the drive):
 with ``comm_timeout_s`` > 0, when no answered request has restarted it
 (:meth:`Belt.communication`) for ``comm_timeout_s`` of *plant* time while the
@@ -64,11 +80,15 @@ class Belt:
     position_mm: float = 0.0  # encoder, signed; the register wraps it
     fault_code: int = 0
     eyes: dict[str, bool] = field(default_factory=dict)
+    edge_counts: dict[str, int] = field(default_factory=dict)  # rising edges per eye, uint16 (the drive's counters)
+    stop_at_eye: str | None = None  # armed: the drive clears run on this eye's next rising edge
+    stops_at_eye: int = 0
     _last_fault_reset: bool = False
     _reset_requested: bool = False
 
     def __post_init__(self) -> None:
         self.eyes = {name: False for name in self.photo_eyes_y_mm}
+        self.edge_counts = {name: 0 for name in self.photo_eyes_y_mm}
 
     # -- commands (from the Modbus server, under plant.lock) ----------------
     def command(self, *, run: bool | None = None, reverse: bool | None = None, fault_reset: bool | None = None,
@@ -168,7 +188,16 @@ class Belt:
                 items.place_dropped(item, item.x_mm, REJECT_DROP_Y_MM)  # falls off the end into the reject bin
             elif item.y_mm < BELT_START_Y_MM - item.footprint_half_extent_y_mm():
                 item.set_state("fallen")
-        self.eyes = {name: self._blocked(y, items) for name, y in self.photo_eyes_y_mm.items()}
+        eyes = {name: self._blocked(y, items) for name, y in self.photo_eyes_y_mm.items()}
+        for name, blocked in eyes.items():
+            if blocked and not self.eyes.get(name, False):
+                # Counted in the plant step, so a host that polls late still sees the edge.
+                self.edge_counts[name] = (self.edge_counts.get(name, 0) + 1) & 0xFFFF
+                if self.stop_at_eye == name:
+                    self.run = False  # ramps down with the acceleration, as a stop command
+                    self.stop_at_eye = None
+                    self.stops_at_eye += 1
+        self.eyes = eyes
 
     @staticmethod
     def _blocked(beam_y_mm: float, items) -> bool:

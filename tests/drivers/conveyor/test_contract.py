@@ -160,3 +160,95 @@ def test_start_needs_remote_mode(conveyor, plant):
     with pytest.raises(DeviceFaultError, match="not in remote mode"):
         conveyor.start(100.0)
     assert not plant.belt.run
+
+
+# -- edges the host does not see: the drive's edge counters and its stop at a photo-eye ----------
+
+def _leading_edge_y(plant) -> float:
+    item = plant.items.on_belt()[0]
+    return item.y_mm + item.footprint_half_extent_y_mm()
+
+
+def test_run_to_photo_eye_stops_the_item_at_the_beam(conveyor, plant, cloth):
+    plant.items.load(cloth(200.0, 100.0), y_mm=-1200.0)
+    status = conveyor.run_to_photo_eye("model_station", 200.0, timeout_s=5.0)
+    conveyor.wait_stopped(2.0)
+    # The drive stopped on the edge itself: the leading edge stands past the beam by
+    # at most the braking distance v²/2a = 200²/2000 = 20 mm (and a 2 ms plant step).
+    assert -900.0 <= _leading_edge_y(plant) <= -900.0 + 20.0 + 1.0
+    assert plant.belt.stops_at_eye == 1 and plant.belt.stop_at_eye is None
+    assert not plant.belt.run and status.position_mm == pytest.approx(plant.belt.position_mm, abs=25.0)
+
+
+def test_an_edge_between_two_polls_is_still_seen_and_the_belt_stops_at_it(make_driver, plant, cloth):
+    # One poll a second; a 60 mm item at 300 mm/s blocks the beam for 0.2 s, so the beam's
+    # level is read blocked at most once in five runs: the counter and the drive's stop decide.
+    conveyor = make_driver(poll_period_s=1.0, comm_timeout_s=None)
+    plant.items.load(cloth(60.0, 60.0), y_mm=-1150.0)
+    t0 = time.monotonic()
+    conveyor.run_to_photo_eye("model_station", 300.0, timeout_s=5.0)
+    assert time.monotonic() - t0 < 2.5  # seen at the first poll after the edge
+    conveyor.wait_stopped(2.0)
+    assert -900.0 <= _leading_edge_y(plant) <= -900.0 + 45.0 + 1.0  # 300²/2000 = 45 mm
+    assert plant.belt.edge_counts["model_station"] == 1
+
+
+def test_wait_photo_eye_counts_an_edge_whose_beam_cleared_before_the_poll(make_driver, plant, cloth):
+    conveyor = make_driver(poll_period_s=1.0, comm_timeout_s=None)
+    plant.items.load(cloth(60.0, 60.0), y_mm=-1500.0)
+    conveyor.start(400.0)
+    try:
+        conveyor.wait_photo_eye("entry", "rising", timeout_s=3.0)
+        # By the time the edge was read the item had crossed the entry beam entirely
+        # (0.15 s blocked at 400 mm/s): a level poll would have waited for ever.
+    finally:
+        conveyor.stop()
+    assert plant.belt.edge_counts["entry"] == 1
+
+
+def test_a_run_after_an_interrupted_run_to_photo_eye_is_not_stopped_at_the_eye(conveyor, plant, cloth):
+    with pytest.raises(DriverTimeoutError, match="no item at photo-eye 'model_station' within 0.2 s"):
+        conveyor.run_to_photo_eye("model_station", 100.0, timeout_s=0.2)
+    assert not plant.belt.run and plant.belt.stop_at_eye is None  # disarmed after the timeout
+    plant.belt.stop_at_eye = "model_station"  # as if that write had been lost (or the process killed)
+    plant.items.load(cloth(60.0, 60.0), y_mm=-960.0)
+    moved = conveyor.index(150.0, speed_mm_s=200.0, timeout_s=5.0)
+    assert moved == pytest.approx(150.0, abs=6.0)  # not cut short at the model station's edge
+    assert plant.belt.edge_counts["model_station"] == 1 and plant.belt.stops_at_eye == 0
+
+
+def test_a_drive_without_counters_or_stop_is_polled_by_level(make_driver, plant, cloth):
+    from drivers.conveyor.config import ConveyorRegisterMap
+
+    conveyor = make_driver(register_map=ConveyorRegisterMap(edge_counts=None, stop_at_eye=None))
+    plant.items.load(cloth(200.0, 100.0), y_mm=-1200.0)
+    conveyor.run_to_photo_eye("model_station", 200.0, timeout_s=5.0)
+    conveyor.wait_stopped(2.0)
+    assert plant.belt.stops_at_eye == 0  # the driver stopped it, one poll and a write late
+    assert -900.0 <= _leading_edge_y(plant) <= -900.0 + 20.0 + 15.0
+
+
+def test_the_drive_refuses_a_stop_at_a_photo_eye_it_does_not_have(conveyor, plant):
+    with pytest.raises(DeviceFaultError, match="exception"):
+        conveyor.transport.write_registers(conveyor.config.register_map.stop_at_eye, [9])
+    assert plant.belt.stop_at_eye is None
+
+
+def test_run_to_photo_eye_checks_its_arguments_before_anything_is_written(conveyor, plant):
+    with pytest.raises(InputError, match="unknown photo-eye 'exit'"):
+        conveyor.run_to_photo_eye("exit", 100.0)
+    with pytest.raises(InputError, match="must be > 0 to run to a photo-eye"):
+        conveyor.run_to_photo_eye("entry", 0.0)
+    assert plant.belt.speed_setpoint_mm_s == 0 and not plant.belt.run
+
+
+def test_a_drive_that_lacks_the_registers_says_which_setting_to_change(make_driver, plant):
+    from drivers.conveyor.config import ConveyorRegisterMap
+
+    no_counters = make_driver(register_map=ConveyorRegisterMap(edge_counts=20))
+    with pytest.raises(DeviceFaultError, match=r"refuses register_map.edge_counts=20 \(set edge_counts: null"):
+        no_counters.wait_photo_eye("entry", timeout_s=0.5)
+    no_stop = make_driver(register_map=ConveyorRegisterMap(stop_at_eye=30))
+    with pytest.raises(DeviceFaultError, match=r"refuses register_map.stop_at_eye=30 \(set stop_at_eye: null"):
+        no_stop.start(100.0)
+    assert not plant.belt.run
