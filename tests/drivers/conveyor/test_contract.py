@@ -248,6 +248,7 @@ def test_a_drive_that_lacks_the_registers_says_which_setting_to_change(make_driv
     no_counters = make_driver(register_map=ConveyorRegisterMap(edge_counts=20))
     with pytest.raises(DeviceFaultError, match=r"refuses register_map.edge_counts=20 \(set edge_counts: null"):
         no_counters.wait_photo_eye("entry", timeout_s=0.5)
+    no_counters.close()  # one master on an RTU line
     no_stop = make_driver(register_map=ConveyorRegisterMap(stop_at_eye=30))
     with pytest.raises(DeviceFaultError, match=r"refuses register_map.stop_at_eye=30 \(set stop_at_eye: null"):
         no_stop.start(100.0)
