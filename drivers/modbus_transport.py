@@ -305,10 +305,12 @@ class ModbusTransport:
                 if response.isError():
                     code = int(getattr(response, "exception_code", 0))
                     self.last_traffic_s = time.monotonic()
-                    raise DeviceFaultError(
+                    fault = DeviceFaultError(
                         f"{what}: device {self.device_id} answered Modbus {exception_text(code)}",
                         device=self.name,
                     )
+                    fault.exception_code = code  # 2 = no such address: drivers name the setting to change
+                    raise fault
                 self.last_traffic_s = time.monotonic()
                 if attempt:
                     self._log.info("modbus_recovered", request=what, attempt=attempt + 1)

@@ -52,6 +52,11 @@ from drivers.conveyor.config import ConveyorConfig
 
 Edge = Literal["rising", "falling"]
 
+# Modbus exception codes that mean "this drive has no such register (or value)",
+# as against 4 (device failure) or 6 (busy): only these get "set ... null" advice.
+ILLEGAL_DATA_ADDRESS = 2
+ILLEGAL_ADDRESS_OR_VALUE = (2, 3)
+
 
 class ConveyorDriver(ABC):
     """Start, stop, set speed, index by a distance, wait for photo-eyes, faults."""
@@ -127,7 +132,9 @@ class ConveyorDriver(ABC):
             return
         try:
             self._write_comm_timeout(self._comm_timeout_counts(), deadline)
-        except DeviceFaultError as err:  # an exception reply: the drive has no such register
+        except DeviceFaultError as err:
+            if getattr(err, "exception_code", None) not in ILLEGAL_ADDRESS_OR_VALUE:
+                raise  # a device failure or a busy drive, not a missing register
             raise DeviceFaultError(
                 f"{err}; the drive refuses comm_timeout_s={self.config.comm_timeout_s:g} at register_map.comm_timeout="
                 f"{self.config.register_map.comm_timeout} (set comm_timeout_s: null if it has no communication watchdog)",
@@ -171,7 +178,9 @@ class ConveyorDriver(ABC):
         if address is not None:
             try:
                 self._write_stop_at_eye(stop_at_eye_value(stop_at_eye), deadline)
-            except DeviceFaultError as err:  # an exception reply: the drive has no such register
+            except DeviceFaultError as err:
+                if getattr(err, "exception_code", None) not in ILLEGAL_ADDRESS_OR_VALUE:
+                    raise
                 raise DeviceFaultError(
                     f"{err}; the drive refuses register_map.stop_at_eye={address} (set stop_at_eye: null "
                     "if it cannot stop on a photo-eye input itself)", device=self.name,
@@ -375,7 +384,9 @@ class ConveyorDriver(ABC):
     def _edge_counts(self, deadline: float | None) -> dict[str, int]:
         try:
             return self._read_edge_counts(deadline)
-        except DeviceFaultError as err:  # an exception reply: the drive has no such registers
+        except DeviceFaultError as err:
+            if getattr(err, "exception_code", None) != ILLEGAL_DATA_ADDRESS:
+                raise
             raise DeviceFaultError(
                 f"{err}; the drive refuses register_map.edge_counts={self.config.register_map.edge_counts} "
                 "(set edge_counts: null if it does not count photo-eye edges)", device=self.name,
