@@ -213,6 +213,7 @@ class CellController:
         self.ledger: Ledger | None = None
         self.arm: MotionArm | None = None
         self.cycle: TimedPickCycle | None = None
+        self.boxes: BoxAssigner | None = None
         self.worker: CycleWorker | None = None
         self.interlocks: InterlockLoop | None = None
         self._recorder: TransitionRecorder | None = None
@@ -250,8 +251,8 @@ class CellController:
         self.arm = MotionArm(d.servo, kin, cycle_config, speed_fraction=self.speed_fraction)
         self.vision = vision = RetryingVision(calibration, background, self.photo_dir, seed=self.seed)
         book = self.book
-        taken = [r.box for r in self.ledger.items() if r.box]
-        boxes = BoxAssigner([b.name for b in cycle_config.boxes], cycle_config.orders, taken=taken)
+        self.boxes = boxes = BoxAssigner([b.name for b in cycle_config.boxes], cycle_config.orders,
+                                         taken=self.ledger.boxes_in_use())
         self.machine = PackMLMachine(initial=State.STOPPED, mode=UnitMode.PRODUCTION)
         self._remove_pad_guard = self.machine.add_guard(self._refuse_start_while_pads_hold)
         self._recorder = TransitionRecorder(self.ledger).start()
@@ -369,7 +370,40 @@ class CellController:
             "mode": m.mode.title if m else None,
             "last_error": self.worker.last_error if self.worker else "",
             "items_done": self.worker.items_done if self.worker else 0,
+            "boxes": self.boxes_status(),
         }
+
+    # States in which the rack may be emptied: the cycle is not running.
+    BOX_EXCHANGE_STATES = (State.STOPPED, State.IDLE, State.ABORTED, State.COMPLETE)
+
+    def boxes_status(self) -> dict[str, Any] | None:
+        """The box set in the rack: its number, the boxes given and the free ones."""
+        if self.boxes is None or self.ledger is None:
+            return None
+        free = self.boxes.free()
+        return {"box_set": self.ledger.box_set, "total": len(self.boxes.boxes),
+                "in_use": len(self.boxes.boxes) - len(free), "free": free}
+
+    def exchange_boxes(self, note: str) -> int:
+        """The operator shipped the full boxes and put empty ones in the rack.
+
+        Only while the cycle is not running (Stopped, Idle, Aborted, Complete) and no
+        item is in the pads or on its way to a box; recorded in the ledger (a new box
+        set), after which every box is free again.  Returns the new set's number."""
+        if self.machine is None or self.ledger is None or self.boxes is None:
+            raise SupervisorError("the cell is not started")
+        state = self.machine.state
+        if state not in self.BOX_EXCHANGE_STATES:
+            allowed = ", ".join(s.title for s in self.BOX_EXCHANGE_STATES)
+            raise SupervisorError(f"boxes can be exchanged only while the cell is {allowed}, not {state.title}: "
+                                  "`cellctl stop` first")
+        try:
+            number = self.ledger.exchange_boxes(note)
+        except CellError as err:
+            raise SupervisorError(str(err)) from err
+        self.boxes.exchange(self.ledger.boxes_in_use())
+        log.info("boxes_exchanged", box_set=number)
+        return number
 
     def threads_alive(self) -> str:
         """"" while the interlock, acting-state and cycle threads all run; else the dead one."""

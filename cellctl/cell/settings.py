@@ -14,7 +14,9 @@ the source; :func:`supervisor_cycle_config` derives the supervisor's
 >>> boxes("item-c")
 Traceback (most recent call last):
 ...
-cellctl.errors.SupervisorError: no free box left for item item-c (2 boxes, all assigned)
+cellctl.errors.SupervisorError: no free box left for item item-c (2 boxes, all assigned): ship the full boxes, put empty ones in the rack, then `cellctl boxes exchange`
+>>> boxes.exchange(); boxes.free(), boxes("item-c")
+(['box-01'], 'box-01')
 """
 
 from __future__ import annotations
@@ -71,6 +73,17 @@ class BoxAssigner:
         self._taken = set(taken) | set(self.orders.values())
         self._lock = threading.Lock()
 
+    def exchange(self, taken: Iterable[str] = ()) -> None:
+        """A new box set is in the rack: every box is free again (but the ordered ones)."""
+        with self._lock:
+            self._assigned.clear()
+            self._taken = set(taken) | set(self.orders.values())
+
+    def free(self) -> list[str]:
+        """The boxes not yet given in this set, in order."""
+        with self._lock:
+            return [b for b in self.boxes if b not in self._taken]
+
     def __call__(self, item_id: str) -> str:
         with self._lock:
             if item_id in self._assigned:
@@ -79,7 +92,8 @@ class BoxAssigner:
             if box is None:
                 free = [b for b in self.boxes if b not in self._taken]
                 if not free:
-                    raise SupervisorError(f"no free box left for item {item_id} ({len(self.boxes)} boxes, all assigned)")
+                    raise SupervisorError(f"no free box left for item {item_id} ({len(self.boxes)} boxes, all assigned): "
+                                          "ship the full boxes, put empty ones in the rack, then `cellctl boxes exchange`")
                 box = free[0]
             self._taken.add(box)
             self._assigned[item_id] = box

@@ -56,7 +56,8 @@ def items(
             notes.append(f"{r.item_id} ({step}): {r.attention_reason}; {r.attention_check}")
         elif r.state is ItemState.REJECTED:
             notes.append(f"{r.item_id} rejected: {r.reject_reason}")
-        table.add_row(r.item_id, r.state.value, r.box or "-", pose,
+        box = f"{r.box} (set {r.box_set})" if r.box and r.box_set else (r.box or "-")
+        table.add_row(r.item_id, r.state.value, box, pose,
                       f"{r.pose.fitness:.3f}" if r.pose else "-", _short(r.arrived_at), _short(r.updated_at), step)
     console.print(table)
     for note in notes:

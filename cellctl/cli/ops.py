@@ -4,7 +4,7 @@
 attention, the cycle's count and last error), the PackML commands (``start``,
 ``stop``, ``hold``, ``unhold``, ``suspend``, ``unsuspend``, ``reset``,
 ``abort``, ``clear``), ``mode``, ``home``, ``jog joint|cart|stop``, ``estop``,
-``io [--force NAME=0|1]``, ``resolve ITEM`` and ``logs``.  Each takes ``--socket PATH``
+``io [--force NAME=0|1]``, ``resolve ITEM``, ``boxes exchange`` and ``logs``.  Each takes ``--socket PATH``
 (default ``$CELLCTL_SOCKET`` or ``/run/cellctl/control.sock``).
 
 A command that changes the machine prints its serial and, unless
@@ -83,6 +83,11 @@ def _status_table(status: dict[str, Any]) -> Table:
     if cycle:
         table.add_row("items done", str(cycle.get("items_done", 0)))
         table.add_row("last cycle error", cycle.get("last_error") or "none")
+        boxes = cycle.get("boxes")
+        if boxes:
+            free = boxes.get("free") or []
+            table.add_row("boxes", f"set {boxes.get('box_set')}: {len(free)} of {boxes.get('total')} free"
+                          + (f" (next {free[0]})" if free else ""))
     return table
 
 
@@ -310,6 +315,25 @@ def resolve(
           timeout_s=5.0, no_wait=False, what=f"Resolve {item} as {value}")
 
 
+boxes_app = typer.Typer(help="The box rack: record a box exchange.", no_args_is_help=True)
+
+
+@boxes_app.command("exchange")
+def boxes_exchange(
+    note: str = typer.Option(..., "--note", metavar="TEXT",
+                             help=f"Who shipped the full boxes, where to (1-{MAX_NOTE_CHARS} characters)."),
+    json_out: bool = JsonOption,
+    socket: str = SocketOption,
+) -> None:
+    """Record that the full boxes were shipped and empty ones put in the rack: a new box set,
+    every box free again.  Only while the cell is Stopped, Idle, Aborted or Complete, with no
+    item in the pads or on its way to a box."""
+    if not 1 <= len(note.strip()) <= MAX_NOTE_CHARS or len(note) > MAX_NOTE_CHARS:
+        raise InputError(f"boxes exchange: --note must be 1-{MAX_NOTE_CHARS} characters, got {len(note)}")
+    _send({"cmd": "exchange_boxes", "note": note}, socket, json_out=json_out, timeout_s=5.0, no_wait=False,
+          what="Box exchange")
+
+
 def estop(
     json_out: bool = JsonOption,
     timeout_s: float = TimeoutOption,
@@ -372,5 +396,6 @@ def register(app: typer.Typer) -> None:
     app.command("estop")(estop)
     app.command("io")(io)
     app.command("resolve")(resolve)
+    app.add_typer(boxes_app, name="boxes")
     app.command("logs")(logs)
     _ = err_console  # human errors go through cellctl.cli.main

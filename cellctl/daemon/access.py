@@ -77,6 +77,7 @@ COMMAND_LEVEL: dict[str, Level] = {
     "clear": Level.OPERATOR,
     "complete": Level.OPERATOR,
     "resolve_item": Level.OPERATOR,
+    "exchange_boxes": Level.OPERATOR,
     "home": Level.MAINT,
     "jog_joint": Level.MAINT,
     "jog_cart": Level.MAINT,

@@ -35,7 +35,8 @@ SAFETY_WORDS = ("E-stop", "door", "safety")
 def findings_for(*, state: str, stop_reason: str = "", stop_source: str = "", inputs: dict[str, Any] | None = None,
                  io_error: str = "", drive_faults: dict[str, str] | None = None,
                  flagged_items: Iterable[dict[str, Any]] = (), held_item: str | None = None,
-                 cycle_error: str = "", homing_error: str = "", compressor_on: bool = True) -> list[dict[str, str]]:
+                 cycle_error: str = "", homing_error: str = "", compressor_on: bool = True,
+                 boxes: dict[str, Any] | None = None) -> list[dict[str, str]]:
     """The findings for one snapshot of the cell (pure, for tests and docs)."""
     out: list[dict[str, str]] = []
 
@@ -76,6 +77,13 @@ def findings_for(*, state: str, stop_reason: str = "", stop_source: str = "", in
             "`cellctl reset` clears it; if it comes back, check that drive's motor cable and brake before a restart.")
     if homing_error:
         add(f"Homing failed: {homing_error}.", "Check the joint named, then `cellctl home --joint NAME` again.")
+    if boxes is not None and boxes.get("total") and not boxes.get("free"):
+        running = state in ("Execute", "Starting", "Unholding", "Unsuspending")
+        add(f"Every box of box set {boxes.get('box_set')} is given out ({boxes['total']} of {boxes['total']}).",
+            ("`cellctl stop` (the cell stops before the next pick anyway), then s" if running else "S")
+            + "hip the full boxes, put empty ones in the rack and record it with "
+            "`cellctl boxes exchange --note TEXT`; "
+            + (RESTART if state in ("Aborted", "Aborting") else "then `cellctl reset` and `cellctl start`") + ".")
     if state == "Aborted" and not out:
         why = stop_reason or "no reason recorded"
         what = f"The cell stopped at once (Aborted): {why}."
@@ -136,8 +144,10 @@ def operator_attention(controller: Any) -> list[dict[str, str]]:
     flagged: list[dict[str, Any]] = []
     held_item = None
     cycle_error = ""
+    boxes = None
     cell = getattr(controller, "cell", None)
     if cell is not None:
+        boxes = cell.boxes_status() if hasattr(cell, "boxes_status") else None
         try:
             drive_faults = cell.drive_faults()
         except Exception as err:
@@ -156,4 +166,4 @@ def operator_attention(controller: Any) -> list[dict[str, str]]:
     return findings_for(state=state, stop_reason=last.reason if last else "", stop_source=last.source if last else "",
                         inputs=inputs, io_error=io_error, drive_faults=drive_faults, flagged_items=flagged,
                         held_item=held_item, cycle_error=cycle_error, homing_error=homing_error,
-                        compressor_on=compressor_on)
+                        compressor_on=compressor_on, boxes=boxes)

@@ -152,6 +152,13 @@ class ResolveItemRequest(_Request):
     note: Annotated[str, Field(min_length=1, max_length=MAX_NOTE_CHARS)]
 
 
+class ExchangeBoxesRequest(_Request):
+    """The full boxes were shipped and empty ones put in the rack: a new box set."""
+
+    cmd: Literal["exchange_boxes"]
+    note: Annotated[str, Field(min_length=1, max_length=MAX_NOTE_CHARS)]
+
+
 class ForceOutputRequest(_Request):
     cmd: Literal["force_output"]
     name: Annotated[str, Field(pattern=NAME_PATTERN)]
@@ -174,6 +181,7 @@ Request = Annotated[
         JogStopRequest,
         ForceOutputRequest,
         ResolveItemRequest,
+        ExchangeBoxesRequest,
     ],
     Field(discriminator="cmd"),
 ]

@@ -258,6 +258,8 @@ class ControlServer:
             serial = c.force_output(request.name, request.on)
         elif cmd == "resolve_item":
             serial = c.resolve_item(request.item, request.outcome, request.note)
+        elif cmd == "exchange_boxes":
+            serial = c.exchange_boxes(request.note)
         else:  # pragma: no cover - the union has no other members
             raise RequestError(f"unknown cmd {cmd!r}")
         return {"serial": serial, "accepted": True}

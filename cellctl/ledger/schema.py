@@ -103,5 +103,22 @@ ALTER TABLE transitions ADD COLUMN session_id INTEGER REFERENCES sessions(sessio
 CREATE INDEX items_by_state ON items(state);
 """
 
-MIGRATIONS: tuple[str, ...] = (_V1, _V2)
+# v3: box sets.  The rack holds one set of boxes; when the operator ships a
+# full set and puts in empty boxes (``cellctl boxes exchange``) a new set
+# starts, and an item's box is named together with the set it belongs to.
+# Set 1 starts with the ledger.
+_V3 = """
+CREATE TABLE box_sets (
+    box_set    INTEGER PRIMARY KEY,
+    started_at TEXT NOT NULL,
+    session_id INTEGER REFERENCES sessions(session_id),
+    note       TEXT NOT NULL DEFAULT ''
+);
+INSERT INTO box_sets(box_set, started_at, note) VALUES (1, coalesce(
+    (SELECT value FROM meta WHERE key = 'created_at'), strftime('%Y-%m-%dT%H:%M:%fZ', 'now')), 'first box set');
+ALTER TABLE items ADD COLUMN box_set INTEGER REFERENCES box_sets(box_set);
+UPDATE items SET box_set = 1 WHERE box IS NOT NULL;
+"""
+
+MIGRATIONS: tuple[str, ...] = (_V1, _V2, _V3)
 SCHEMA_VERSION = len(MIGRATIONS)

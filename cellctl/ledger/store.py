@@ -161,6 +161,8 @@ class ItemRecord:
     current_step: str | None
     #: The latest recognition, if any.
     pose: Recognition | None
+    #: The box set ``box`` belongs to (``cellctl boxes exchange`` starts a new one).
+    box_set: int | None = None
 
     def as_dict(self) -> dict[str, Any]:
         """The JSON shape of ``cellctl items --json`` (one object per item)."""
@@ -407,7 +409,8 @@ class Ledger:
             if step == "place":
                 if not box:
                     raise ItemTransitionError(f"item {item_id}: step place needs the box")
-                cur.execute("UPDATE items SET box=? WHERE item_id=?", (box, item_id))
+                cur.execute("UPDATE items SET box=?, box_set=(SELECT max(box_set) FROM box_sets) WHERE item_id=?",
+                            (box, item_id))
             now = self._stamp()
             attempt = cur.execute(
                 "SELECT coalesce(max(attempt), 0) + 1 FROM steps WHERE item_id=? AND step=?", (item_id, step)
@@ -522,6 +525,63 @@ class Ledger:
             if target is ItemState.REJECTED:
                 cur.execute("UPDATE items SET reject_reason=? WHERE item_id=?", (f"operator: {note}", item_id))
             return self._record(cur, item_id)
+
+    # -- box sets ----------------------------------------------------------------
+
+    @property
+    def box_set(self) -> int:
+        """The number of the box set in the rack now (1 for a new ledger)."""
+        with self._lock:
+            row = self._db.execute("SELECT max(box_set) FROM box_sets").fetchone()
+        return int(row[0] or 1)
+
+    def boxes_in_use(self) -> list[str]:
+        """Boxes of the current set that an item was given: placed in, on its way
+        to, or perhaps in (one that needs attention after its place began).  A box
+        once given is not given again within its set, whatever became of the item."""
+        with self._lock:
+            rows = self._db.execute(
+                "SELECT DISTINCT box FROM items WHERE box IS NOT NULL "
+                "AND box_set = (SELECT max(box_set) FROM box_sets) ORDER BY box"
+            ).fetchall()
+        return [row[0] for row in rows]
+
+    def exchange_boxes(self, note: str) -> int:
+        """The operator shipped the boxes in the rack and put in empty ones: a new
+        box set starts; returns its number.
+
+        Refused while an item is in the pads or on its way to a box (held,
+        placing, or a place step open): that item's box is still in the rack.
+        """
+        if not note.strip():
+            raise ItemTransitionError("a box exchange needs a note (who shipped the boxes, where to)")
+        with self._write() as cur:
+            busy = cur.execute(
+                "SELECT item_id, state FROM items WHERE state IN (?, ?, ?) OR item_id IN "
+                "(SELECT item_id FROM steps WHERE step = 'place' AND finished_at IS NULL) ORDER BY rowid",
+                (ItemState.PICKING.value, ItemState.HELD.value, ItemState.PLACING.value),
+            ).fetchall()
+            if busy:
+                items = ", ".join(f"{row['item_id']} ({row['state']})" for row in busy)
+                raise ItemTransitionError(
+                    f"boxes not exchanged: {items} is in the pads or on its way to a box; "
+                    "let the cell place it (or resolve it) first"
+                )
+            number = cur.execute("SELECT coalesce(max(box_set), 0) + 1 FROM box_sets").fetchone()[0]
+            cur.execute("INSERT INTO box_sets(box_set, started_at, session_id, note) VALUES (?, ?, ?, ?)",
+                        (number, self._stamp(), self.session_id, note.strip()))
+        log.info("boxes_exchanged", box_set=number, note=note.strip())
+        return int(number)
+
+    def box_sets(self) -> list[dict[str, Any]]:
+        """Every box set: number, started_at, note, and how many items were placed in it."""
+        with self._lock:
+            rows = self._db.execute(
+                "SELECT b.box_set, b.started_at, b.note, "
+                "(SELECT count(*) FROM items i WHERE i.box_set = b.box_set AND i.state = ?) AS placed "
+                "FROM box_sets b ORDER BY b.box_set", (ItemState.PLACED.value,),
+            ).fetchall()
+        return [{key: row[key] for key in ("box_set", "started_at", "note", "placed")} for row in rows]
 
     # An id of the table scan that its key does not find (ItemTransitionError, or a None row:
     # TypeError): the index disagrees with the table.
@@ -728,6 +788,7 @@ class Ledger:
             attention_reason=row["attention_reason"], attention_check=row["attention_check"],
             current_step=open_step.step if open_step else None,
             pose=_recognition(pose_row) if pose_row is not None else None,
+            box_set=row["box_set"],
         )
 
 

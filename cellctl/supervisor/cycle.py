@@ -256,6 +256,9 @@ class PickCycle:
             elif state in (ItemState.AT_PICK, ItemState.RECOGNIZED):
                 pose = self._recognize(item_id)
                 if pose is not None:
+                    # The box first: with every box of the set given, the cell stops
+                    # while the item still lies on the belt, not with it in the pads.
+                    self.box_for(item_id)
                     self._pick(item_id, pose)
             elif state is ItemState.HELD:
                 self._place(item_id)

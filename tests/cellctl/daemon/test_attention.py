@@ -148,3 +148,16 @@ def test_commands_and_mode_changes_wait_for_manual_motion_but_stop_and_abort_do_
         assert motion.aborted == 1  # Aborting cancels the manual motion
     finally:
         controller.close()
+
+
+@pytest.mark.parametrize("state, first_words", [("Aborted", "Ship the full boxes"), ("Execute", "`cellctl stop`")])
+def test_a_rack_with_every_box_given_out_asks_for_a_box_exchange(state, first_words):
+    boxes = {"box_set": 3, "total": 12, "in_use": 12, "free": []}
+    findings = findings_for(state=state, inputs=HEALTHY, boxes=boxes,
+                            cycle_error="no free box left for item item-9 (12 boxes, all assigned)")
+    assert findings[0]["what"] == "Every box of box set 3 is given out (12 of 12)."
+    assert findings[0]["do"].startswith(first_words) and "cellctl boxes exchange --note TEXT" in findings[0]["do"]
+    assert ("`cellctl clear`, `cellctl reset`" in findings[0]["do"]) == (state == "Aborted")
+    assert len(findings) == 1  # not also the generic "the pick cycle failed"
+    assert findings_for(state=state, inputs=HEALTHY, boxes={**boxes, "free": ["box-12"], "in_use": 11}) == (
+        [] if state == "Execute" else findings_for(state=state, inputs=HEALTHY))

@@ -30,6 +30,7 @@ def test_each_valid_request_parses_to_its_command():
         {"cmd": "jog_joint", "joint": "S1", "step_deg": -5}, {"cmd": "jog_joint", "joint": "E1", "speed_deg_s": 2.5},
         {"cmd": "jog_cart", "axis": "rz", "step": -10, "frame": "hand"},
         {"cmd": "force_output", "name": "valve_1", "on": True},
+        {"cmd": "exchange_boxes", "note": "set 4 shipped to the post office"},
     ]
     for sample in samples:
         request = parse_request(json.dumps(sample))

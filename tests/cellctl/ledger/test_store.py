@@ -213,12 +213,13 @@ def test_migrates_a_v1_file_keeping_its_records(ledger_path):
     raw.execute("INSERT INTO items(item_id, state, arrived_at, updated_at) VALUES ('old', 'held', 't0', 't0')")
     raw.execute("PRAGMA user_version=1")
     raw.close()
-    with pytest.raises(LedgerError, match="schema v1 is older than v2; start the controller once"):
+    with pytest.raises(LedgerError, match=f"schema v1 is older than v{schema.SCHEMA_VERSION}; start the controller once"):
         Ledger.open(ledger_path, readonly=True)
     with Ledger.open(ledger_path) as book:
-        assert book.schema_version == 2 and book.session_id == 1
+        assert book.schema_version == schema.SCHEMA_VERSION and book.session_id == 1
         assert book.item("old").state is I.HELD
         assert [r.attention_step for r in book.recover()] == ["held"]
+        assert book.box_set == 1 and [b["box_set"] for b in book.box_sets()] == [1]  # v3: the first box set
 
 
 def _digest(path: Path) -> str:
