@@ -15,7 +15,8 @@ the source; :func:`supervisor_cycle_config` derives the supervisor's
 Traceback (most recent call last):
 ...
 cellctl.errors.SupervisorError: no free box left for item item-c (2 boxes, all assigned): ship the full boxes, put empty ones in the rack, then `cellctl boxes exchange`
->>> boxes.exchange(); boxes.free(), boxes("item-c")
+>>> boxes.check_free("item-a")   # it has its box
+>>> boxes.exchange(); boxes.check_free("item-c"); boxes.free(), boxes("item-c")
 (['box-01'], 'box-01')
 """
 
@@ -83,6 +84,15 @@ class BoxAssigner:
         """The boxes not yet given in this set, in order."""
         with self._lock:
             return [b for b in self.boxes if b not in self._taken]
+
+    def check_free(self, item_id: str) -> None:
+        """SupervisorError unless ``item_id`` can be given a box (its own, its order's, or a
+        free one); reserves nothing, so an item that is then rejected wastes no box."""
+        with self._lock:
+            if item_id in self._assigned or item_id in self.orders or any(b not in self._taken for b in self.boxes):
+                return
+        raise SupervisorError(f"no free box left for item {item_id} ({len(self.boxes)} boxes, all assigned): "
+                              "ship the full boxes, put empty ones in the rack, then `cellctl boxes exchange`")
 
     def __call__(self, item_id: str) -> str:
         with self._lock:

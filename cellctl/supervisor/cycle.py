@@ -256,9 +256,11 @@ class PickCycle:
             elif state in (ItemState.AT_PICK, ItemState.RECOGNIZED):
                 pose = self._recognize(item_id)
                 if pose is not None:
-                    # The box first: with every box of the set given, the cell stops
+                    # A box first: with every box of the set given, the cell stops
                     # while the item still lies on the belt, not with it in the pads.
-                    self.box_for(item_id)
+                    check_free = getattr(self.box_for, "check_free", None)
+                    if check_free is not None:
+                        check_free(item_id)
                     self._pick(item_id, pose)
             elif state is ItemState.HELD:
                 self._place(item_id)

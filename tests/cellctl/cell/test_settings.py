@@ -46,3 +46,16 @@ def test_the_simulated_cell_config_has_a_box_for_each_of_the_twelve_cloths():
     names = [b.name for b in config.cycle.boxes]
     assert len(names) == len(set(names)) == 12
     assert supervisor_cycle_config(config.cycle).model_to_pick_mm == pytest.approx(900.0)
+
+
+def test_the_check_before_a_pick_reserves_no_box():
+    boxes = BoxAssigner(["b1", "b2"], orders={"vip": "b2"})
+    boxes.check_free("x")  # checked, then rejected at the pick: no box taken
+    assert boxes.free() == ["b1"]
+    assert boxes("y") == "b1"
+    boxes.check_free("y")  # it has its box
+    boxes.check_free("vip")  # its order's box
+    with pytest.raises(SupervisorError, match="no free box left for item z .*cellctl boxes exchange"):
+        boxes.check_free("z")
+    boxes.exchange(taken=["b1"])  # a box a flagged item of the new set may be in stays given
+    assert boxes.free() == [] and boxes("vip") == "b2"
