@@ -65,9 +65,10 @@ def render(report: dict, command: str) -> str:
         "  (the safety trip latches), items the ledger flags taken off the belt or the pads",
         "  (`DELETE /items/<id>` on the frame server), the valves forced off in Maintenance mode,",
         "  Production, Reset, Start;",
-        "* box sets: the plant has 12 boxes and the cell has no box-exchange command, so after every 12",
-        "  items the operator ships the boxes: a controlled stop (SIGTERM) of the daemon, the boxed items",
-        "  taken out of the plant, a new daemon on a new ledger file.  Figures are over all box sets.",
+        "* box sets: the plant has 12 boxes, so after every 12 items the operator ships the boxes: a",
+        "  controlled stop (SIGTERM) of the daemon, the boxed items taken out of the plant, a new daemon on a",
+        "  new ledger file (the soak predates `cellctl boxes exchange`, which records a new box set in the",
+        "  same ledger).  Figures are over all box sets.",
         "",
         "Accounting (`sim_backends/soak/accounting.py`): each ledger record is matched to the plant item that",
         "had just blocked the model station's photo-eye when the record was added.  An item is *accounted",
@@ -185,15 +186,11 @@ def _findings(report: dict) -> list[str]:
         if unseen:
             lines.append(f"{len(unseen)} item(s) rode the whole belt into the reject bin without a ledger record, "
                          f"{len(quiet)} of them with no injected fault in their arrival: the cell missed the "
-                         "arrival.  Suspected (not proven): the simulator's catch-up after a CPU stall (below) "
-                         "moves the item past the photo-eye between two polls, and the belt's next runs carry it "
-                         "on; open for the lead.")
+                         "arrival; open for the lead.")
             lines.append("")
         dropped = [t for t in lost if "ledger says placed" in t]
         if dropped:
-            lines.append(f"{len(dropped)} item(s) recorded as placed that the plant has elsewhere: after a vacuum "
-                         "leak while carrying the item fell, yet the place was confirmed (a released item and a "
-                         "lost one both read \"no vacuum\"); open for the lead.")
+            lines.append(f"{len(dropped)} item(s) recorded as placed that the plant has elsewhere; open for the lead.")
             lines.append("")
     refed = s.get("operator_refed_unseen_arrivals", 0)
     lines.append(f"Unseen arrivals the operator put back at the entry (workaround, see below): {refed}.")
@@ -216,24 +213,32 @@ def _findings(report: dict) -> list[str]:
         "  the belt running through its restart — fixed (63cd987: holding register comm_timeout, fault 0x7520,",
         "  keep-alives while the belt runs);",
         "* a Stop during the pick can end with \"no suction pad holds the item any more before the place\"",
-        "  (flagged, not lost).",
+        "  (flagged, not lost);",
+        "* the 150-item soak of faf1bf3 lost 12 items: 10 arrivals the cell never saw (with the simulator's",
+        "  process starved of CPU its plant catches up in one go and the item crossed the model station's",
+        "  photo-eye between two Modbus polls) — fixed in the drive (6243dc5): it counts every photo-eye's",
+        "  rising edges (input registers 5–8) and stops the belt itself on the model station's edge (holding",
+        "  register 4; `ConveyorDriver.run_to_photo_eye`), so a late poll neither misses the arrival nor",
+        "  carries the item past the station; and 1 item that fell during the transfer after a vacuum leak",
+        "  and was recorded as placed (a released item and a dropped one both read \"no vacuum\") — fixed",
+        "  (57a89fe: the vacuum is read over the box before the valves open; the item is flagged);",
+        "* the first soak with the edge counters showed an injected Modbus exception 4 on the counters",
+        "  reported as \"set edge_counts: null\" advice — fixed (07f62c0: only exceptions 2/3 mean a missing",
+        "  register).",
         "",
         "How this soak differs from the real cell (and why):",
         "",
-        "* box exchange: the cell has no command to tell it that full boxes were replaced, so the soak",
-        "  restarts the daemon on a new ledger per 12-item box set (a controlled stop, not counted as a fault);",
+        "* box exchange: the soak restarts the daemon on a new ledger per 12-item box set (a controlled",
+        "  stop, not counted as a fault) instead of `cellctl boxes exchange`;",
         "* the plant runs K× real time on a shared 2-core machine, so the soak's run config sets",
         "  `cycle.arm_speed_fraction: 0.5` (as `sim run`), caps the belt at 375 mm/s REAL time",
-        "  (`belt_speed_mm_s` = 375/K: the photo-eyes are polled over Modbus in real time, and at",
-        "  K × 250 mm/s the smallest cloth (124 mm) blocks the beam for 0.12 s, shorter than a poll takes",
-        "  under load — the first soaks lost arrivals that way), and multiplies the conveyor's",
+        "  (`belt_speed_mm_s` = 375/K: the index stop is timed by polls in real time; the cap was first set",
+        "  against missed arrivals, which the drive's edge counters now prevent), and multiplies the conveyor's",
         "  `comm_timeout_s` by K (the drive's watchdog runs in plant time, the driver's keep-alives in real",
         "  time);",
-        "* when the simulator's process is starved of CPU its plant catches up in one go: the belt can jump",
-        "  an item past the photo-eye between two polls, the edge comes late, and the item is modelled past",
-        "  the station and rejected as \"not found at the pick station\" (accounted for, but not the real",
-        "  cell's behaviour); a starved servo stream shows up as following errors (0x8611) and slow indexes",
-        "  with no fault injected (`interventions_without_fault`).",
+        "* when the simulator's process is starved of CPU its plant catches up in one go; a starved servo",
+        "  stream shows up as following errors (0x8611) and slow indexes with no fault injected",
+        "  (`interventions_without_fault`).",
         "",
     ]
     return lines
