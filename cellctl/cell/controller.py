@@ -249,7 +249,8 @@ class CellController:
         calibration = self.config.camera_calibration()
         kin = Pa10Kinematics(self.config.arm_config())
         self.arm = MotionArm(d.servo, kin, cycle_config, speed_fraction=self.speed_fraction)
-        self.vision = vision = RetryingVision(calibration, background, self.photo_dir, seed=self.seed)
+        self.vision = vision = RetryingVision(calibration, background, self.photo_dir, seed=self.seed,
+                                              belt_direction_px=cycle_config.belt_direction_in_model_image)
         book = self.book
         self.boxes = boxes = BoxAssigner([b.name for b in cycle_config.boxes], cycle_config.orders,
                                          taken=self.ledger.boxes_in_use())

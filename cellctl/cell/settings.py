@@ -44,6 +44,7 @@ def supervisor_cycle_config(cycle: CellCycleConfig, *, grab_timeout_s: float = 5
     return SupervisorCycleConfig(
         arrival_timeout_s=arrival_timeout_s,
         model_to_pick_mm=float(travel_mm),
+        centre_items=cycle.centre_items_at_pick,
         index_speed_mm_s=cycle.belt_speed_mm_s,
         index_timeout_s=index_timeout_s or (2 * travel_mm / cycle.belt_speed_mm_s + 5.0),
         grab_timeout_s=grab_timeout_s,

@@ -10,10 +10,11 @@ production code never imports :mod:`sim_backends`.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated, Any
 
-from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator, model_validator
 
 from cellctl.config.cameras import CamerasConfig, load_cameras
 from cellctl.config.loader import load_yaml, model_from_data
@@ -44,8 +45,17 @@ class CycleConfig(BaseModel):
     ledger: Path = Path("/var/lib/cellctl/ledger.sqlite3")
     photo_dir: Path = Path("/var/lib/cellctl/photos")
     belt_speed_mm_s: Annotated[float, Field(gt=0, le=2000)] = 250.0
+    # The model camera's optical axis (and the arrival photo-eye) and the point
+    # under the hand's nominal observation pose, along the belt.
     model_station_y_mm: float = -900.0
     pick_station_y_mm: float = 0.0
+    # The index brings the item's centre (the model photo's origin), not its leading
+    # edge, under the observation pose: a long item stops with its centre half its
+    # length short of the photo-eye, and half of it would lie outside the hand
+    # cameras' view.  The belt's travel as a unit vector in the model camera's image
+    # (u to the right, v down); (0, -1) = items move up the image, as in the simulated cell.
+    centre_items_at_pick: bool = True
+    belt_direction_in_model_image: tuple[float, float] = (0.0, -1.0)
     belt_x_mm: float = -700.0
     belt_surface_z_mm: float = -180.0
     observation_distance_mm: Annotated[float, Field(gt=100, lt=2000)] = 685.0
@@ -67,6 +77,14 @@ class CycleConfig(BaseModel):
     # belt carries it past the belt-end photo-eye into the reject bin.
     # item id -> box name; items without an entry take the next free box in order.
     orders: dict[str, str] = Field(default_factory=dict)
+
+    @field_validator("belt_direction_in_model_image")
+    @classmethod
+    def _unit_direction(cls, value: tuple[float, float]) -> tuple[float, float]:
+        norm = math.hypot(*value)
+        if not (math.isfinite(norm) and abs(norm - 1.0) < 0.01):
+            raise ValueError(f"must be a unit vector (u, v), e.g. [0, -1]; got {list(value)} (length {norm:.3g})")
+        return (value[0] / norm, value[1] / norm)
 
 
 class CellConfig(BaseModel):

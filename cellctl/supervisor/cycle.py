@@ -107,7 +107,10 @@ class Pose:
 
 class Vision(Protocol):
     def build_model(self, item_id: str, photo: Any) -> ModelFiles:
-        """Save the model photo and build its photo model; return both paths."""
+        """Save the model photo and build its photo model; return both paths.
+
+        A vision may also offer ``belt_offset_mm(item_id)``: the item's centre
+        along the belt relative to the model station, mm (``CycleConfig.centre_items``)."""
 
     def recognize(self, item_id: str, left: Any, right: Any) -> Pose:
         """Recognise the item's photo model in a stereo pair."""
@@ -136,6 +139,11 @@ class CycleConfig:
     arrival_timeout_s: float = 60.0
     #: Belt travel from the model station to the pick station.
     model_to_pick_mm: float = 1200.0
+    #: Index by model_to_pick_mm minus where the photo put the item's centre
+    #: (``Vision.belt_offset_mm``), so its centre, not its leading edge, reaches the pick station.
+    centre_items: bool = False
+    #: An offset beyond this (a photo that does not show the whole item) is not trusted.
+    max_centre_offset_mm: float = 300.0
     index_speed_mm_s: float = 250.0
     index_timeout_s: float = 15.0
     grab_timeout_s: float = 1.0
@@ -283,8 +291,21 @@ class PickCycle:
         self.ledger.begin_step(item_id, "index")
         c = self.config
         with self._step(item_id, "index"):
-            moved = self.belt.index(c.model_to_pick_mm, c.index_speed_mm_s, c.index_timeout_s)
-        self.ledger.end_step(item_id, "index", ok=True, detail=f"moved {moved:.1f} mm")
+            offset = self._centre_offset_mm(item_id)
+            moved = self.belt.index(c.model_to_pick_mm - offset, c.index_speed_mm_s, c.index_timeout_s)
+        detail = f"moved {moved:.1f} mm" + (f" (centre {offset:+.1f} mm from the model station)" if offset else "")
+        self.ledger.end_step(item_id, "index", ok=True, detail=detail)
+
+    def _centre_offset_mm(self, item_id: str) -> float:
+        measure = getattr(self.vision, "belt_offset_mm", None) if self.config.centre_items else None
+        if measure is None:
+            return 0.0
+        offset = float(measure(item_id))
+        if not (math.isfinite(offset) and abs(offset) <= self.config.max_centre_offset_mm):
+            log.warning("centre_offset_ignored", item=item_id, offset_mm=offset,
+                        limit_mm=self.config.max_centre_offset_mm)
+            return 0.0
+        return offset
 
     def _recognize(self, item_id: str) -> Pose | None:
         c = self.config

@@ -51,7 +51,8 @@ class PhotoModelVision:
     def __init__(self, cameras: CamerasConfig, background: Any, folder: str | Path, *,
                  build_settings: ModelBuildSettings | None = None,
                  recognizer_settings: RecognizerSettings | None = None,
-                 seed: int = 0, keep_recognizers: int = 8) -> None:
+                 seed: int = 0, keep_recognizers: int = 8,
+                 belt_direction_px: tuple[float, float] = (0.0, -1.0)) -> None:
         self.cameras = cameras
         self.background = _image(background)
         self.folder = Path(folder)
@@ -61,6 +62,7 @@ class PhotoModelVision:
         self._model_camera = PinholeCamera.from_config(cameras.model)
         self._recognizers: OrderedDict[str, Recognizer] = OrderedDict()
         self._keep = keep_recognizers
+        self.belt_direction_px = belt_direction_px
 
     def paths(self, item_id: str) -> ModelFiles:
         folder = self.folder / _UNSAFE.sub("_", item_id)
@@ -93,6 +95,20 @@ class PhotoModelVision:
         result = recognizer.recognize(_image(left), _image(right), seed=self.seed)
         return Pose(result.x_mm, result.y_mm, result.z_mm, result.theta_deg, result.fitness,
                     bool(result.found), result.elapsed_ms)
+
+    def belt_offset_mm(self, item_id: str) -> float:
+        """Where the item's centre (the model's origin) lay along the belt when its
+        photo was taken: mm downstream (+) or upstream (−) of the model camera's
+        axis, on the plane of the model (belt distance − nominal thickness).
+        Read from the saved model, so it holds after a restart too."""
+        recognizer = self._recognizers.get(item_id)
+        model = recognizer.model if recognizer is not None and hasattr(recognizer, "model") else None
+        if model is None:
+            model = PhotoModel.load(self.paths(item_id).model_path)
+        depth_mm = model.belt_distance_mm - model.nominal_thickness_mm
+        origin = self._model_camera.back_project_to_depth(np.asarray([model.origin_px], dtype=float), depth_mm)[0]
+        du, dv = self.belt_direction_px  # image u, v = camera x, y (pinhole model)
+        return float(origin[0] * du + origin[1] * dv)
 
     def forget(self, item_id: str) -> None:
         self._recognizers.pop(item_id, None)

@@ -61,3 +61,16 @@ def test_arm_speed_fraction_out_of_range_is_named(tmp_path, value):
     data["cycle"]["arm_speed_fraction"] = value
     with pytest.raises(ConfigError, match="cycle.arm_speed_fraction"):
         load_cell_config(_write(tmp_path, data))
+
+
+def test_the_belt_direction_in_the_model_image_must_be_a_unit_vector():
+    import pytest
+
+    from cellctl.config.cell import CycleConfig
+    from cellctl.config.loader import model_from_data
+    from cellctl.errors import ConfigError
+
+    assert model_from_data({"belt_direction_in_model_image": [1, 0]}, CycleConfig, source="cell.yaml") \
+        .belt_direction_in_model_image == (1.0, 0.0)
+    with pytest.raises(ConfigError, match=r"cell.yaml: belt_direction_in_model_image: .*must be a unit vector"):
+        model_from_data({"belt_direction_in_model_image": [1, 1]}, CycleConfig, source="cell.yaml")

@@ -77,6 +77,7 @@ class FakeCell:
 
     def index(self, distance_mm, speed_mm_s, timeout_s):
         self._seen("index")
+        self.indexed_mm = distance_mm
         return distance_mm - 0.4
 
     # io
@@ -333,3 +334,26 @@ def test_an_item_that_fell_during_the_transfer_is_flagged_not_placed(setup):
     record = cycle.run_item(item.item_id)
     assert record.state is I.NEEDS_ATTENTION and record.attention_step == "place"
     assert "fell during the transfer" in record.attention_reason
+
+
+@pytest.mark.parametrize("offset_mm, centre, expected_mm", [
+    (-130.0, True, 1330.0),   # a long item's centre 130 mm short of the station: index 130 mm further
+    (25.0, True, 1175.0),
+    (-130.0, False, 1200.0),  # centring off: the nominal distance
+    (-450.0, True, 1200.0),   # a photo that cannot be trusted (beyond max_centre_offset_mm): nominal
+])
+def test_the_index_brings_the_item_centre_to_the_pick_station(tmp_path, offset_mm, centre, expected_mm):
+    ledger = Ledger.open(tmp_path / "ledger.sqlite3")
+    cell = FakeCell(tmp_path / "ledger.sqlite3", tmp_path, poses=[NEAR])
+    cell.belt_offset_mm = lambda item_id: offset_mm
+    cycle = PickCycle(ledger=ledger, machine=PackMLMachine(initial=State.EXECUTE), belt=cell, io=cell,
+                      model_camera=cell, stereo=cell, vision=cell, arm=cell,
+                      config=CycleConfig(arrival_timeout_s=0.05, blow_off_s=0.001, centre_items=centre))
+    try:
+        assert run_one(cycle) is ItemState.PLACED
+        assert cell.indexed_mm == expected_mm
+        index_step = next(s for s in ledger.steps("shirt-1") if s.step == "index")
+        assert (f"centre {offset_mm:+.1f} mm" in index_step.detail) == (expected_mm != 1200.0)
+    finally:
+        cell.close()
+        ledger.close()

@@ -44,3 +44,18 @@ def test_an_item_never_modelled_is_a_clear_error(case, tmp_path):
     vision = PhotoModelVision(cameras, scene.background, tmp_path / "models")
     with pytest.raises(InputError):
         vision.recognize("ghost", scene.left, scene.right)
+
+
+@pytest.mark.parametrize("seed", [3, 8])
+def test_the_belt_offset_is_where_the_photo_shows_the_item_centre(seed, tmp_path):
+    from sim_backends.scene import world
+
+    cameras = load_cameras(CAMERAS_PATH)
+    scene = make_case(cameras, demo_items(2)[1], seed=seed)
+    vision = PhotoModelVision(cameras, scene.background, tmp_path / "models")
+    vision.build_model("item", scene.photo)
+    truth_mm = scene.at_photo.y_mm - world.MODEL_STATION_Y_MM  # downstream (+y world) of the camera axis
+    assert vision.belt_offset_mm("item") == pytest.approx(truth_mm, abs=6.0)
+    # From the saved model after a restart, and with the belt running the other way in the image.
+    again = PhotoModelVision(cameras, scene.background, tmp_path / "models", belt_direction_px=(0.0, 1.0))
+    assert again.belt_offset_mm("item") == pytest.approx(-vision.belt_offset_mm("item"), abs=1e-6)
