@@ -129,6 +129,12 @@ def test_cli_refuses_bad_arguments_with_exit_code_2(args, word):
 # -- one run of the ci profile -------------------------------------------------------------
 
 
+# The soak's own deadline for the ci profile is 600 + 10 × 120 / 4 = 900 s real (runner._run);
+# pytest's is above it, so a slow machine gets the soak's report ("soak timed out after …")
+# rather than a bare pytest-timeout (the ci soak takes about 4 min alone, 10+ beside another soak).
+SOAK_TIMEOUT_S = 1200
+
+
 @pytest.fixture(scope="module")
 def ci_soak(tmp_path_factory):
     folder = tmp_path_factory.mktemp("soak")
@@ -138,7 +144,7 @@ def ci_soak(tmp_path_factory):
     return report, folder, lines
 
 
-@pytest.mark.timeout(600)
+@pytest.mark.timeout(SOAK_TIMEOUT_S)
 def test_ci_soak_duplicates_nothing_is_safe_and_covers_every_fault(ci_soak):
     report, folder, lines = ci_soak
     summary = report["summary"]
@@ -168,14 +174,14 @@ def test_ci_soak_duplicates_nothing_is_safe_and_covers_every_fault(ci_soak):
 # The first soaks lost arrivals (an item left in the arrival beam by an abort, a failed belt
 # stop, a SIGKILL during the arrival run); fixed in the cycle (fc82d54) and the conveyor's
 # communication watchdog (63cd987).
-@pytest.mark.timeout(600)
+@pytest.mark.timeout(SOAK_TIMEOUT_S)
 def test_ci_soak_loses_nothing(ci_soak):
     summary = ci_soak[0]["summary"]
     assert summary["lost"] == 0 and summary["accounted_for"] == summary["items"], summary["failures"]
     assert summary["ok"]
 
 
-@pytest.mark.timeout(600)
+@pytest.mark.timeout(SOAK_TIMEOUT_S)
 def test_ci_soak_ledgers_are_intact_and_agree_with_the_report(ci_soak):
     report, folder, _ = ci_soak
     states = Counter()
