@@ -48,8 +48,13 @@ cycle:
   ledger: /var/lib/cellctl/ledger.sqlite3     # StateDirectory=cellctl
   photo_dir: /var/lib/cellctl/photos
   belt_speed_mm_s: 250.0
-  model_station_y_mm: -900.0
-  pick_station_y_mm: 0.0
+  model_station_y_mm: -900.0     # the entry camera's optical axis, where the arrival photo-eye is
+  pick_station_y_mm: 0.0         # under the hand's observation pose
+  # Each index brings the item's centre (from its photo) under the observation
+  # pose.  Measure once: the direction items move in the entry camera's image
+  # (u right, v down); (0, -1) = up the image.
+  centre_items_at_pick: true
+  belt_direction_in_model_image: [0.0, -1.0]
   belt_x_mm: -700.0
   belt_surface_z_mm: -180.0
   servo_tolerance_mm: 2.0       # move-on-sensing ends below 2 mm (001)
