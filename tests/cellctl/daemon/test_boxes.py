@@ -19,7 +19,7 @@ import yaml
 from cellctl.config.loader import load_yaml
 from tests.cellctl.daemon.conftest import SimCell
 
-PLANT_SPEED = 2.0
+PLANT_SPEED = 1.0  # as test_daemon_cell: a loaded CI host starves a faster servo stream (0x8611)
 
 
 def _json(result) -> dict:
