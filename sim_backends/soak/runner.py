@@ -532,13 +532,16 @@ class Soak:
 
     def shift_settled(self) -> bool:
         """Every record of this box set final, nothing in the pads, no fed item
-        still on the belt (a rejected one rides into the bin with the next belt run)."""
-        if any(r.state.value not in FINAL for r in self.records):
+        still on the belt (a rejected one rides into the bin with the next belt run),
+        and every fed item seen by the plant: an item fed in this very tick is not
+        in the last truth yet (the 500-item soak of 07f62c0 shipped a box set while
+        its 12th item was being fed; the cell recorded it in the next set's ledger)."""
+        if self._pending_feed is not None or any(r.state.value not in FINAL for r in self.records):
             return False
         plant = {i["id"]: i["state"] for i in self.truth.get("items", [])}
         if "held" in plant.values():
             return False
-        return not any(plant.get(f.plant_id) == "on_belt" for f in self.shift_items())
+        return not any(plant.get(f.plant_id) in ("on_belt", None) for f in self.shift_items())
 
     def finished(self) -> bool:
         if len(self.fed) < self.profile.items or self.active is not None or self.next_fault < len(self.plan):

@@ -191,3 +191,19 @@ def test_ci_soak_ledgers_are_intact_and_agree_with_the_report(ci_soak):
             states.update(r.state.value for r in ledger.items())
     by_item = Counter(i["ledger_state"] for i in report["items"])
     assert states == by_item
+
+
+def test_a_box_set_is_not_shipped_while_its_last_item_is_being_fed(tmp_path):
+    from sim_backends.soak.runner import Fed, Soak
+
+    soak = Soak(SoakOptions(profile="ci", seed=0, out=tmp_path))
+    soak.fed = [Fed(n, f"soak-{n:03d}", n - 1, 0, "box") for n in (1, 2)]
+    soak.records = []
+    soak.truth = {"items": [{"id": "soak-001", "state": "in_box"}]}  # soak-002 was fed after this poll
+    assert not soak.shift_settled()
+    soak.truth["items"].append({"id": "soak-002", "state": "on_belt"})
+    assert not soak.shift_settled()
+    soak.truth["items"][1]["state"] = "in_box"
+    assert soak.shift_settled()
+    soak._pending_feed = {"id": "soak-003"}  # a feed whose reply was lost: not settled either
+    assert not soak.shift_settled()
