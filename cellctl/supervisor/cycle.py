@@ -337,6 +337,14 @@ class PickCycle:
             return None
         if not pose.found:
             self.ledger.end_step(item_id, "recognize", ok=False, detail=f"not found (fitness {pose.fitness:.3f})")
+            failed_pick = next((s for s in reversed(self.ledger.steps(item_id))
+                                if s.step == "pick" and s.outcome == "failed"), None)
+            if failed_pick is not None:
+                # The pads touched it: not on the belt any more means not riding into the
+                # reject bin either (it may hang in the pads or lie fallen): the operator looks.
+                self.ledger.mark_attention(item_id, f"not found at the pick station after a failed pick "
+                                           f"({failed_pick.detail})", step="pick")
+                return None
             self.ledger.reject(item_id, "item not found at the pick station")
             return None
         self.ledger.end_step(item_id, "recognize", ok=True)

@@ -357,3 +357,12 @@ def test_the_index_brings_the_item_centre_to_the_pick_station(tmp_path, offset_m
     finally:
         cell.close()
         ledger.close()
+
+
+def test_not_found_after_a_failed_pick_needs_attention_not_the_reject_bin(setup):
+    # The pads lifted it and lost it: it is not on the belt riding into the bin (a soak found
+    # it still hanging in the pads), so the operator is sent to look, at step pick.
+    cycle, cell = setup(poses=[NEAR, ABSENT], lift_keeps=False)
+    record = cycle.run_item(cycle.wait_arrival("shirt-1").item_id)
+    assert record.state is I.NEEDS_ATTENTION and record.attention_step == "pick"
+    assert "not found at the pick station after a failed pick (vacuum lost during the lift" in record.attention_reason
