@@ -5,6 +5,7 @@ tells systemd."""
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import signal
@@ -118,8 +119,6 @@ class Daemon:
 
     def metrics_url(self) -> str:
         """The Prometheus URL the daemon logged (``--metrics-port 0`` picks a free port)."""
-        import json
-
         for line in self.log_text().splitlines():
             if line.startswith("{") and '"metrics endpoint"' in line:
                 return json.loads(line)["url"]
@@ -208,3 +207,21 @@ class SimCell:
 
     def close(self) -> None:
         self.sim.close()
+
+
+def cli_json(result) -> dict:
+    """The last stdout line of a ``cellctl … --json`` run, after checking it exited 0."""
+    assert result.returncode == 0, result.stderr + result.stdout
+    return json.loads(result.stdout.strip().splitlines()[-1])
+
+
+def wait_for(predicate, timeout_s: float, what: str, poll_s: float = 0.5):
+    """``predicate()``'s first true value, polled; AssertionError naming ``what`` after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{what}: not within {timeout_s} s")
+        time.sleep(poll_s)

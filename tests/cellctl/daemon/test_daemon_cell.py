@@ -16,25 +16,10 @@ import urllib.request
 
 import pytest
 
-from tests.cellctl.daemon.conftest import SimCell
+from tests.cellctl.daemon.conftest import SimCell, cli_json as _json, wait_for as _wait
 
 PLANT_SPEED = 1.0
 
-
-def _json(result) -> dict:
-    assert result.returncode == 0, result.stderr + result.stdout
-    return json.loads(result.stdout.strip().splitlines()[-1])
-
-
-def _wait(predicate, timeout_s: float, what: str, poll_s: float = 0.5):
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{what}: not within {timeout_s} s")
-        time.sleep(poll_s)
 
 
 @pytest.fixture(scope="module")
