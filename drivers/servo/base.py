@@ -416,6 +416,8 @@ class ServoLink(ABC):
         Writes 0x6098 (method), 0x607C (home offset) and 0x6099:01 (search
         speed), switches to mode 6, raises controlword bit 4 and waits for
         statusword bit 12 (attained) or bit 13 (error); then back to CSP.
+        A quick stop, STO or disable during the search fails it at once
+        (DeviceFaultError), not at ``timeout_s``.
         """
         (j,) = self._joint_indexes([joint])
         deadline = time.monotonic() + self._check_timeout(timeout_s)
@@ -442,7 +444,8 @@ class ServoLink(ABC):
         try:
             with self._lock:
                 self._mode[j] = cia402.MODE_HOMING
-            self._wait(lambda: self._mode_display[j] == cia402.MODE_HOMING, deadline, "homing mode", [j], True)
+            self._wait(lambda: self._mode_display[j] == cia402.MODE_HOMING, deadline, "homing mode", [j], True,
+                       require_enabled=True)
             with self._lock:
                 self._homing_start[j] = True
             self._wait(
@@ -452,6 +455,7 @@ class ServoLink(ABC):
                 "homing attained",
                 [j],
                 True,
+                require_enabled=True,
             )
             if self._statusword[j] & cia402.STATUS_HOMING_ERROR:
                 raise DeviceFaultError(f"joint {joint}: homing error (statusword bit 13)", device=self.device)
@@ -531,13 +535,23 @@ class ServoLink(ABC):
     def _remaining(deadline: float) -> float:
         return max(0.01, deadline - time.monotonic())
 
-    def _wait(self, predicate, deadline: float, what: str, indexes=(), check_faults: bool = False) -> None:
+    def _wait(self, predicate, deadline: float, what: str, indexes=(), check_faults: bool = False,
+              require_enabled: bool = False) -> None:
         with self._changed:
             while True:
                 if check_faults:
                     self._require_connected(indexes)
                     for j in indexes:
                         self._raise_if_faulted(j)
+                if require_enabled:
+                    # A quick stop, STO or disable ends a drive-side motion: fail now, not at the deadline.
+                    for j in indexes:
+                        if self._state(j) != PowerState.OPERATION_ENABLED:
+                            raise DeviceFaultError(
+                                f"joint {self.joint_names[j]} left operation enabled while waiting for {what} "
+                                f"(now {self._state(j).name})",
+                                device=self.device,
+                            )
                 if predicate():
                     return
                 left = deadline - time.monotonic()

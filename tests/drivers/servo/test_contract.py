@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import threading
 import time
 
 import numpy as np
@@ -206,6 +207,32 @@ def test_homing_on_the_switch_makes_the_position_valid(rig):
     assert state.homed and state.mode == cia402.MODE_CSP and state.power_state == PowerState.OPERATION_ENABLED
     rig.wait_for(lambda: abs(link.positions_rad()[0] - _true_positions(rig)[0]) < 2e-3, what="S1 reads true angle")
     assert abs(_true_positions(rig)[0]) < 0.02  # it went to the switch at 0
+
+
+@pytest.mark.arm(initial_rad=[0.3, 0, 0, 0, 0, 0, 0], power_up_encoder_zero_rad=[0.04, 0, 0, 0, 0, 0, 0])
+def test_a_quick_stop_during_homing_fails_the_homing_at_once_not_at_its_timeout(rig):
+    link = rig.link
+    link.enable(timeout_s=5.0)
+    outcome = {}
+
+    def home():
+        try:  # 0.3 rad at 0.05 rad/s: six seconds of search, stopped long before
+            link.home("S1", method=cia402.HOMING_ON_SWITCH, speed_rad_s=0.05, timeout_s=20.0)
+        except Exception as err:  # noqa: BLE001 - the test inspects it
+            outcome["error"] = err
+
+    worker = threading.Thread(target=home)
+    worker.start()
+    try:
+        rig.wait_for(lambda: link.states()["S1"].mode == cia402.MODE_HOMING, what="S1 homing")
+        link.quick_stop()
+    finally:
+        worker.join(timeout=25.0)
+    assert not worker.is_alive()
+    error = outcome.get("error")
+    assert isinstance(error, DeviceFaultError), error
+    assert "S1 left operation enabled while waiting for homing attained" in str(error)
+    assert not link.states()["S1"].homed
 
 
 def test_homing_on_current_position_sets_the_home_offset(rig):
