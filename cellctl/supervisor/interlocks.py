@@ -318,6 +318,7 @@ class InterlockLoop:
         self._thread: threading.Thread | None = None
         self._remove_guard = machine.add_guard(logic.guard)
         self.stats = LoopStats()
+        self._last_events: tuple[str, ...] = ()
 
     def tick(self) -> InterlockResult:
         started = time.perf_counter()
@@ -345,9 +346,13 @@ class InterlockLoop:
                 self.machine.command(command, source="interlock", reason=result.reason)
             except SupervisorError as err:  # another thread moved the machine first
                 log.info("interlock_command_refused", command=command.title, error=str(err))
-        if result.events:
+        # An open chain repeats its event every tick (100 Hz): log changes and commands only.
+        if result.events and (result.commands or result.events != self._last_events):
             log.info("interlock", events=list(result.events), reason=result.reason,
                      commands=[c.title for c in result.commands])
+        elif self._last_events and not result.events:
+            log.info("interlock_clear", was=list(self._last_events))
+        self._last_events = result.events
         self.stats.ticks += 1
         self.stats.max_tick_s = max(self.stats.max_tick_s, time.perf_counter() - started)
         return result

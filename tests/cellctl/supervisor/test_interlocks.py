@@ -302,3 +302,28 @@ def test_device_outputs_act_once_and_try_both():
     assert "safe stop incomplete: quick_stop: CAN bus-off" in loop.stats.last_error
     assert machine.state is S.ABORTING  # the command went out even though an output failed
     loop.close()
+
+
+def test_an_open_door_is_logged_once_not_every_tick_and_its_closing_once(monkeypatch):
+    from cellctl.supervisor import interlocks
+
+    logs = []
+
+    class Recorder:
+        def __getattr__(self, level):
+            return lambda event, **fields: logs.append({"event": event, "level": level, **fields})
+
+    monkeypatch.setattr(interlocks, "log", Recorder())
+    machine, inputs, loop, _ = cell(S.EXECUTE)
+    loop.tick()
+    inputs.snapshot = DOOR
+    for _ in range(50):
+        loop.tick()
+    inputs.snapshot = OK
+    loop.tick()
+    loop.tick()
+    interlock = [e for e in logs if e["event"] == "interlock"]
+    assert len(interlock) == 1
+    assert interlock[0]["events"] == ["door_open"] and interlock[0]["commands"] == ["Abort"]
+    assert [e["was"] for e in logs if e["event"] == "interlock_clear"] == [["door_open"]]
+    loop.close()
