@@ -37,7 +37,7 @@ import time
 from abc import ABC, abstractmethod
 from typing import Literal
 
-from cellctl.errors import DeviceFaultError, DriverError, DriverTimeoutError, InputError
+from cellctl.errors import DeviceFaultError, DriverError, DriverTimeoutError, InputError, MotionError
 from cellctl.logs import get_logger
 from drivers.conveyor.codec import (
     ConveyorFault,
@@ -318,7 +318,8 @@ class ConveyorDriver(ABC):
         The run bit is cleared when the remaining distance equals the braking
         distance v²/(2a) at the configured acceleration; returns the distance
         actually travelled (mm, from the encoder).  On timeout the belt is
-        stopped and DriverTimeoutError raised.
+        stopped and DriverTimeoutError raised; a :meth:`stop` from another
+        thread ends the wait at once with MotionError.
         """
         if not (isinstance(distance_mm, (int, float)) and math.isfinite(distance_mm)) or distance_mm == 0:
             raise InputError(f"{self.name}: distance_mm must be a non-zero finite number, got {distance_mm!r}")
@@ -342,6 +343,11 @@ class ConveyorDriver(ABC):
                 if status.fault:
                     raise DeviceFaultError(f"index interrupted by drive {fault_from_code(status.fault_code)}", device=self.name)
                 travelled = abs(self._travel_mm(start, status))
+                if not self._belt_commanded:
+                    # stop() from another thread (an interlock's Abort, an operator's
+                    # Stop): the index will not finish; say so now, not at timeout_s.
+                    raise MotionError(f"{self.name}: index of {distance_mm:g} mm interrupted by a stop command "
+                                      f"(travelled {travelled:.1f} mm)")
                 speed = abs(status.speed_mm_s)
                 braking = speed * speed / (2 * acceleration)
                 # The next poll comes one loop later: assume the belt travels as far as

@@ -3,11 +3,12 @@ each against the simulated drive serving the plant's belt."""
 
 from __future__ import annotations
 
+import threading
 import time
 
 import pytest
 
-from cellctl.errors import DeviceFaultError, DriverTimeoutError, InputError
+from cellctl.errors import DeviceFaultError, DriverTimeoutError, InputError, MotionError
 from drivers.conveyor.base import ConveyorDriver
 from drivers.conveyor.codec import FAULT_CODES
 
@@ -64,6 +65,31 @@ def test_index_that_cannot_finish_times_out_within_its_timeout_and_stops_the_bel
     with pytest.raises(DriverTimeoutError, match="index of 5000 mm not done"):
         conveyor.index(5000.0, speed_mm_s=100.0, timeout_s=0.3)
     assert time.monotonic() - t0 < 0.3 + 0.25
+    assert not plant.belt.run
+
+
+def test_a_stop_from_another_thread_ends_an_index_at_once_not_at_its_timeout(conveyor, plant):
+    outcome = {}
+
+    def index():
+        try:
+            conveyor.index(5000.0, speed_mm_s=100.0, timeout_s=20.0)
+        except Exception as err:  # noqa: BLE001 - the test inspects it
+            outcome["error"] = err
+
+    worker = threading.Thread(target=index)
+    worker.start()
+    try:
+        deadline = time.monotonic() + 5.0
+        while plant.belt.speed_mm_s < 50.0 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        conveyor.stop()  # as an interlock's Abort does
+    finally:
+        worker.join(timeout=25.0)
+    assert not worker.is_alive()
+    error = outcome.get("error")
+    assert isinstance(error, MotionError), error
+    assert "index of 5000 mm interrupted by a stop command" in str(error)
     assert not plant.belt.run
 
 
