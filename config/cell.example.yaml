@@ -62,6 +62,12 @@ cycle:
   servo_max_iterations: 4
   # Start slow; raise once every move of the cycle has been watched on the cell.
   arm_speed_fraction: 0.3
+  # Carries keep the suction pads within this tilt of level (deg); a held cloth
+  # peels off tipped cups.
+  max_carry_tilt_deg: 8.0
+  # The taught observation posture (S1..W2, deg): which of the redundant arm's
+  # configurations the cycle works in, whatever pose the arm starts from.
+  observation_joints_deg: [0.0, -26.5, 0.0, -66.2, -180.0, 87.4, 0.0]
   pick_retries: 1
   boxes:                        # measured box openings (rack top plane)
   - {name: box-01, x_mm: -250.0, y_mm: 370.0, z_mm: -260.0}

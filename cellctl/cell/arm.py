@@ -46,6 +46,48 @@ HAND_DOWN = np.diag([1.0, -1.0, -1.0])
 NOMINAL_ITEM_THICKNESS_MM = 10.0
 
 
+# The seed of the observation posture when cycle.observation_joints_deg is not
+# set: elbow up, forearm level, wrist pointing the hand down (E2 = -180 deg).
+DEFAULT_OBSERVATION_JOINTS_DEG = (0.0, -26.5, 0.0, -66.2, -180.0, 87.4, 0.0)
+# Pads' tilt checked at this many samples of a planned carry; via points halve a
+# carry at most this often (up to 2**CARRY_MAX_SPLITS segments).
+CARRY_TILT_SAMPLES = 60
+CARRY_MAX_SPLITS = 3
+
+
+def carry_midpoint(T_a: np.ndarray, T_b: np.ndarray) -> np.ndarray:
+    """The pad pose half-way between two poses, pads level (HAND_DOWN).
+
+    Half-way around the base axis (mean radius, mean azimuth, mean height), not
+    on the straight line: a carry from the belt to the box rack would otherwise
+    pass closer to the shoulder than the elbow can fold.  The pads turn by the
+    mean of the two headings, the shorter way.
+
+    >>> a, b = np.eye(4), np.eye(4)
+    >>> a[:3, :3], b[:3, :3] = HAND_DOWN, HAND_DOWN @ rot_z(math.radians(90))
+    >>> a[:3, 3], b[:3, 3] = (-700, 0, 0), (0, 700, 20)
+    >>> m = carry_midpoint(a, b)
+    >>> np.round(m[:3, 3], 1).tolist(), round(math.degrees(math.atan2(m[1, 0], m[0, 0])), 6)
+    ([-495.0, 495.0, 10.0], -45.0)
+    >>> bool(np.allclose(m[:3, 2], [0, 0, -1]))
+    True
+    """
+    def heading(T):
+        return math.atan2(T[1, 0], T[0, 0])
+
+    def halfway(a: float, b: float) -> float:
+        return a + math.atan2(math.sin(b - a), math.cos(b - a)) / 2
+
+    (xa, ya, za), (xb, yb, zb) = T_a[:3, 3], T_b[:3, 3]
+    radius = (math.hypot(xa, ya) + math.hypot(xb, yb)) / 2
+    azimuth = halfway(math.atan2(ya, xa), math.atan2(yb, xb))
+    T = np.eye(4)
+    # HAND_DOWN · Rz(ψ) has heading −ψ in the world (y_H = −world y).
+    T[:3, :3] = HAND_DOWN @ rot_z(-halfway(heading(T_a), heading(T_b)))
+    T[:3, 3] = (radius * math.cos(azimuth), radius * math.sin(azimuth), (za + zb) / 2)
+    return T
+
+
 def translation(x_mm: float, y_mm: float, z_mm: float) -> np.ndarray:
     T = np.eye(4)
     T[:3, 3] = (x_mm, y_mm, z_mm)
@@ -127,8 +169,14 @@ class MotionArm:
         return T
 
     def observation_joints(self) -> np.ndarray:
+        """The observation posture: IK of the observation pose seeded from the
+        taught posture ``cycle.observation_joints_deg``, not from wherever the arm
+        stands.  The PA-10 is redundant: seeded from the current joints, a daemon
+        started with the wrist turned the other way worked the whole shift in a
+        branch whose carries tip the pads by up to 50 degrees (items peeled off)."""
         if self._q_observation is None:
-            self._q_observation = self._ik(self.observation_hand_pose(), "hand", self.joints(), "observation pose")
+            seed = np.radians(self.cycle.observation_joints_deg or DEFAULT_OBSERVATION_JOINTS_DEG)
+            self._q_observation = self._ik(self.observation_hand_pose(), "hand", seed, "observation pose")
         return self._q_observation
 
     def joints(self) -> np.ndarray:
@@ -231,17 +279,83 @@ class MotionArm:
         except KeyError:
             raise MotionError(f"box {box!r} is not in cycle.boxes ({', '.join(self.boxes) or 'none configured'})") from None
         self._pick_attempts = 0
-        q = self.joints()
+        for trajectory in self.plan_to_box(self.joints(), target):
+            self._run(trajectory)
+
+    def plan_to_box(self, q_start, target: BoxConfig) -> list[JointTrajectory]:
+        """The carry from ``q_start`` (the lift) to ``drop_height_mm`` above the
+        opening of ``target``, via the transfer height, pads level throughout
+        (:meth:`plan_carry`); nothing moves."""
         T_drop = np.eye(4)
         T_drop[:3, :3] = HAND_DOWN
         T_drop[:3, 3] = (target.x_mm, target.y_mm, target.z_mm + self.cycle.drop_height_mm)
         T_above = T_drop.copy()
         T_above[2, 3] += self.transfer_clearance_mm
-        q_above = self._ik(T_above, "pad_centre", q, f"above box {box}")
-        to_above = self._plan_joint(q, q_above)
-        down = self._plan_line(q_above, T_drop)
-        self._run(to_above)
-        self._run(down)
+        to_above = self.plan_carry(np.asarray(q_start, dtype=float), T_above, f"above box {target.name}")
+        if self.straight_lines:
+            return to_above + [self._plan_line(to_above[-1].end_rad, T_drop)]
+        return to_above + self.plan_carry(to_above[-1].end_rad, T_drop, f"into box {target.name}")
+
+    def tilt_deg(self, trajectory: JointTrajectory) -> float:
+        """Largest angle (deg) between the pads' axis and the vertical along ``trajectory``."""
+        positions = trajectory.positions_rad
+        step = max(1, len(positions) // CARRY_TILT_SAMPLES)
+        worst = 0.0
+        for q in list(positions[::step]) + [positions[-1]]:
+            down = -self.kin.tool_pose(q, "pad_centre")[2, 2]
+            worst = max(worst, math.degrees(math.acos(max(-1.0, min(1.0, down)))))
+        return worst
+
+    def plan_carry(self, q_start, T_goal: np.ndarray, what: str, depth: int = 0) -> list[JointTrajectory]:
+        """Joint moves from ``q_start`` to the level pad pose ``T_goal`` that keep the
+        pads within ``cycle.max_carry_tilt_deg`` of level.
+
+        A joint move between two level poses is not level in between: from some
+        configurations of the redundant arm (the elbow's self-motion, a wrist that
+        turns the other way) the pads can tip by 30-60 degrees half-way, and a
+        held cloth peels off the cups.  Of the goal configurations from several
+        IK seeds the least tilting one is taken; if it still tips too far, the
+        carry goes through a level via point (:func:`carry_midpoint`), halving
+        again up to ``CARRY_MAX_SPLITS`` times (a short stop at each), when that
+        tilts less.  What stays above the limit is logged
+        (``carry_tilt_above_limit``), not refused: the item is already held.
+        """
+        limit = self.cycle.max_carry_tilt_deg
+        q_start = np.asarray(q_start, dtype=float)
+        seeds = [q_start] + ([self._q_observation] if self._q_observation is not None else []) + [None]
+        best: tuple[float, JointTrajectory] | None = None
+        refusal: SafetyRangeError | None = None
+        for seed in seeds:
+            try:
+                q_goal = self._ik(T_goal, "pad_centre", seed, what)
+                trajectory = self._plan_joint(q_start, q_goal)
+            except SafetyRangeError as err:
+                refusal = refusal or err
+                continue
+            tilt = self.tilt_deg(trajectory)
+            if best is None or tilt < best[0]:
+                best = (tilt, trajectory)
+            if tilt <= limit:
+                break
+        if best is None:
+            raise refusal if refusal is not None else SafetyRangeError(f"refused: no plan for {what}")
+        tilt, trajectory = best
+        if tilt <= limit:
+            return [trajectory]
+        if depth < CARRY_MAX_SPLITS:
+            T_mid = carry_midpoint(self.kin.tool_pose(q_start, "pad_centre"), T_goal)
+            try:
+                first = self.plan_carry(q_start, T_mid, f"{what} (via point)", depth + 1)
+                split = first + self.plan_carry(first[-1].end_rad, T_goal, what, depth + 1)
+            except SafetyRangeError as err:  # the via point is out of reach: keep the direct move
+                log.info("carry_via_point_refused", what=what, error=str(err))
+            else:
+                split_tilt = max(self.tilt_deg(t) for t in split)
+                if split_tilt < tilt:
+                    return split
+        if depth == 0:
+            log.warning("carry_tilt_above_limit", what=what, tilt_deg=round(tilt, 1), limit_deg=limit)
+        return [trajectory]
 
     # -- planning and streaming ------------------------------------------------
 

@@ -72,6 +72,12 @@ class CycleConfig(BaseModel):
     # Fraction of the arm's speed limits for the cycle's moves (accelerations by
     # its square).  Start a new cell slow and raise it once the moves are proven.
     arm_speed_fraction: Annotated[float, Field(gt=0, le=1)] = 1.0
+    # Largest tilt of the suction pads from level while carrying an item (deg):
+    # a cloth held by cups peels off when they tip; moves are planned within it.
+    max_carry_tilt_deg: Annotated[float, Field(gt=0, le=45)] = 8.0
+    # The taught observation posture (S1..W2, deg) that fixes which of the redundant
+    # arm's configurations the cycle works in; null: a built-in elbow-up posture.
+    observation_joints_deg: tuple[float, float, float, float, float, float, float] | None = None
     boxes: list[BoxConfig] = Field(default_factory=list)
     # The reject lane is the belt's end: a rejected item is not picked, the
     # belt carries it past the belt-end photo-eye into the reject bin.

@@ -109,3 +109,48 @@ def test_a_quick_stop_during_a_move_is_an_error_not_a_finished_move(rig):
     finally:
         timer.cancel()
         timer.join()
+
+
+# -- carrying: planning only (no link, nothing moves) -----------------------------
+
+RACK = [BoxConfig(name=f"box-{i + 1:02d}", x_mm=-250.0 + 170.0 * (i % 4), y_mm=370.0 + 230.0 * (i // 4), z_mm=-260.0)
+        for i in range(12)]
+
+
+def planned_carries(arm: MotionArm):
+    """The plans from the lift of picks at three headings to every box of the rack."""
+    from cellctl.cell.arm import rotation_z, translation
+
+    q_observation = arm.observation_joints()
+    T_hand = arm.kin.tool_pose(q_observation, "hand")
+    for theta_deg in (-15.0, 0.0, 15.0):
+        T_lift = T_hand @ translation(0.0, 0.0, 685.0 + arm.press_mm) @ rotation_z(theta_deg)
+        T_lift[2, 3] += arm.cycle.approach_height_mm
+        q_lift = arm.kin.ik(T_lift, near=q_observation, tool="pad_centre").joints_rad
+        for box in RACK:
+            yield box, arm.plan_to_box(q_lift, box)
+
+
+@pytest.mark.parametrize("limit_deg", [8.0, 2.0])
+def test_every_carry_to_the_rack_keeps_the_pads_within_the_tilt_limit(limit_deg):
+    arm = MotionArm(None, Pa10Kinematics(), CycleConfig(boxes=RACK, max_carry_tilt_deg=limit_deg), speed_fraction=0.5)
+    segments = []
+    for box, plan in planned_carries(arm):
+        assert max(arm.tilt_deg(t) for t in plan) <= limit_deg, box.name
+        for before, after in zip(plan, plan[1:]):
+            assert np.allclose(before.end_rad, after.start_rad)  # one continuous carry
+        end = arm.kin.tool_pose(plan[-1].end_rad, "pad_centre")
+        assert np.allclose(end[:3, 3], [box.x_mm, box.y_mm, box.z_mm + arm.cycle.drop_height_mm], atol=0.5)
+        segments.append(len(plan))
+    if limit_deg < 3.0:  # some direct moves tip by ~4 degrees: they go through a via point
+        assert max(segments) > 2
+
+
+def test_the_observation_posture_is_the_taught_one_not_where_the_arm_stands():
+    kin = Pa10Kinematics()
+    default = MotionArm(None, kin, CycleConfig(boxes=RACK)).observation_joints()  # no link: joints never read
+    assert np.allclose(np.degrees(default), [0.0, -26.5, 0.0, -66.2, -180.0, 87.4, 0.0], atol=1.0)
+    flipped = (0.0, -26.5, 0.0, -66.2, 0.0, -87.4, 180.0)  # the same hand pose, wrist turned over
+    taught = MotionArm(None, kin, CycleConfig(boxes=RACK, observation_joints_deg=flipped)).observation_joints()
+    assert np.allclose(np.degrees(taught), flipped, atol=1.0)
+    assert np.allclose(kin.tool_pose(taught, "hand"), kin.tool_pose(default, "hand"), atol=1e-3)
