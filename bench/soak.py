@@ -252,7 +252,7 @@ def _findings(report: dict) -> list[str]:
         "  and the interlock loop logging an open door 100 times a second (7f269dc: once, and once when it",
         "  clears).",
         "",
-        "How this soak differs" from the real cell (and why):",
+        "How this soak differs from the real cell (and why):",
         "",
         "* box exchange: the soak restarts the daemon on a new ledger per 12-item box set (a controlled",
         "  stop, not counted as a fault) instead of `cellctl boxes exchange`;",
