@@ -235,11 +235,13 @@ def _findings(report: dict) -> list[str]:
         "  the harness looked for its record in set 19 — 1 lost and 2 duplicated in its own figures, with",
         "  no item out of place in the plant; fixed in the harness (8058f1d: no box change while a fed item",
         "  is not yet in the plant's truth).",
-        "* the 500-item soak of 1d004d5 (the figures above): 14 items of box sets 5 and 6 (soak-049 to",
-        "  soak-071) flagged \"no pad held the item over box-NN: it fell during the transfer\", with no fault",
-        "  injected into their carry.  Polling the plant showed the valves open and the air pressure OK while",
-        "  the vacuum switches dropped one by one early in the carry: the cups had come off the cloth.  The",
-        "  likely cause (reproduced in planning, not replayed on the plant) is in the controller:",
+        f"* the 500-item soak of 1d004d5 (the figures above): {_fell_summary(report)} flagged \"no pad held",
+        "  the item over box-NN: it fell during the transfer\" with no vacuum leak or pressure drop injected",
+        "  into their carry.  Polling the plant showed the valves open and the air pressure OK while the",
+        "  vacuum switches dropped one by one early in the carry, and the pads' heights differing by 50-97 mm",
+        "  during those carries (≤ 5 mm in the healthy box sets): the cups had tipped off the cloth.  The",
+        "  cause (the tilt measured on the plant, the posture's drift reproduced in planning) is in the",
+        "  controller:",
         "  `MotionArm` solved the observation posture from wherever the arm",
         "  stood when the daemon started (after a box change or a SIGKILL, part-way back from a box), and",
         "  the PA-10 is redundant.  Seeded from the lift, the joint-space carries of a drifted posture tip",
@@ -271,6 +273,16 @@ def _findings(report: dict) -> list[str]:
         "",
     ]
     return lines
+
+
+def _fell_summary(report: dict) -> str:
+    """'N items of box sets a, b, …' that fell during the carry with no pneumatic fault on them."""
+    pneumatic = {f.get("plant_item") for f in report.get("faults", [])
+                 if f.get("kind") in ("vacuum_leak", "air_pressure_drop")}
+    fell = [i for i in report.get("items", [])
+            if "fell during the transfer" in (i.get("attention_reason") or "") and i["plant_id"] not in pneumatic]
+    sets = sorted({i["shift"] + 1 for i in fell})
+    return f"{len(fell)} items of {len(sets)} box sets ({', '.join(map(str, sets))})"
 
 
 def _first_what(entry: dict) -> str:
