@@ -23,13 +23,19 @@ from sim_backends.plant.arm import Arm
 BOX = BoxConfig(name="box-01", x_mm=-250.0, y_mm=370.0, z_mm=-260.0)
 
 
+# Where the old planner's observation posture drifted after a few box changes
+# (docs/carry_tilt.md): the same hand pose, the elbow swung over.
+DRIFTED_OBSERVATION_DEG = (-144.0, 40.0, 115.0, -66.0, -144.0, 94.0, -20.0)
+
+
 @pytest.fixture
-def rig():
+def rig(request):
     # Half speed and a wider following window, as `sim run` uses: a loaded 2-core
     # machine stalls the plant's thread now and then.
     config = ServoConfig(channel=f"cell-arm-{uuid.uuid4().hex[:8]}", period_s=0.004, following_error_window_rad=0.2)
+    start_deg = getattr(request, "param", OBSERVATION_JOINTS_DEG)
     plant = Plant()
-    plant.add("arm", Arm(config, initial_rad=np.radians(OBSERVATION_JOINTS_DEG)))
+    plant.add("arm", Arm(config, initial_rad=np.radians(start_deg)))
     plant.start()
     service = start_servo_nodes(plant, config, transport="virtual")
     link = CanopenServoLink(ServoConfig.from_url(service.url, **config.model_dump(exclude={"interface", "channel"})))
@@ -109,6 +115,37 @@ def test_a_quick_stop_during_a_move_is_an_error_not_a_finished_move(rig):
     finally:
         timer.cancel()
         timer.join()
+
+
+@pytest.mark.parametrize("rig", [DRIFTED_OBSERVATION_DEG], indirect=True, ids=["drifted-start"])
+def test_from_a_drifted_start_the_arm_works_in_the_taught_posture_and_carries_level(rig):
+    plant, arm = rig
+    arm.move_to_observation()
+    assert np.allclose(arm.joints(), arm.observation_joints(), atol=0.01)
+    assert np.allclose(np.degrees(arm.observation_joints())[:3], [0.0, -26.5, 0.0], atol=1.0)  # not the drifted one
+    pose = Pose(0.0, 0.0, 685.0, 5.0, 0.9, True)
+    arm.check_pick(pose)
+    arm.approach_and_descend(pose)
+    arm.lift()
+    tilts, done = [], threading.Event()
+
+    def watch():  # the plant's own flange, not the plan: servo lag included
+        while not done.is_set():
+            with plant.lock:
+                down = -plant.arm.flange_pose_world()[2, 2]
+            tilts.append(np.degrees(np.arccos(np.clip(down, -1.0, 1.0))))
+            done.wait(0.005)
+
+    watcher = threading.Thread(target=watch)
+    watcher.start()
+    try:
+        arm.move_to_box("box-01")
+    finally:
+        done.set()
+        watcher.join()
+    assert len(tilts) > 20
+    # The limit plus a few degrees of servo lag; the old planner tipped 64 degrees from here.
+    assert max(tilts) < arm.cycle.max_carry_tilt_deg + 4.0
 
 
 # -- carrying: planning only (no link, nothing moves) -----------------------------
