@@ -171,9 +171,10 @@ class MotionArm:
     def observation_joints(self) -> np.ndarray:
         """The observation posture: IK of the observation pose seeded from the
         taught posture ``cycle.observation_joints_deg``, not from wherever the arm
-        stands.  The PA-10 is redundant: seeded from the current joints, a daemon
-        started with the wrist turned the other way worked the whole shift in a
-        branch whose carries tip the pads by up to 50 degrees (items peeled off)."""
+        stands.  The PA-10 is redundant: seeded from the current joints, the
+        posture drifted from daemon to daemon (each started where the last one
+        stopped, over a box) into one whose carries tip the pads by up to 64
+        degrees, and held cloths fell off (docs/carry_tilt.md)."""
         if self._q_observation is None:
             seed = np.radians(self.cycle.observation_joints_deg or DEFAULT_OBSERVATION_JOINTS_DEG)
             self._q_observation = self._ik(self.observation_hand_pose(), "hand", seed, "observation pose")
