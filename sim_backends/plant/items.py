@@ -55,6 +55,9 @@ REJECT_OPENING_MM = (500.0, 300.0)
 
 REMOVED_BY_OPERATOR = "removed_by_operator"
 STATES = ("on_belt", "held", "in_box", "in_reject", "fallen", REMOVED_BY_OPERATOR)
+# No item leaves these (nothing picks from a box or the reject bin): the plant's
+# per-step lookups skip them, so a 500-item soak does not slow down as it goes.
+FINAL_STATES = frozenset({"in_box", "in_reject", "fallen", REMOVED_BY_OPERATOR})
 
 
 @dataclass
@@ -114,6 +117,7 @@ class Items:
 
     def __init__(self) -> None:
         self._items: dict[str, Item] = {}
+        self._live: dict[str, Item] = {}  # not (yet known to be) in a final state
         self._ids = itertools.count(1)
         self._lock = threading.Lock()
 
@@ -127,6 +131,7 @@ class Items:
             item = Item(item_id, scene_item, float(x_mm), float(y_mm), float(theta_deg))
             item.history.append("on_belt")
             self._items[item_id] = item
+            self._live[item_id] = item
             return item
 
     def _snapshot(self) -> list[Item]:
@@ -143,11 +148,17 @@ class Items:
     def __getitem__(self, item_id: str) -> Item:
         return self._items[item_id]
 
+    def _live_snapshot(self) -> list[Item]:
+        with self._lock:
+            for item_id in [k for k, i in self._live.items() if i.state in FINAL_STATES]:
+                del self._live[item_id]
+            return list(self._live.values())
+
     def on_belt(self) -> list[Item]:
-        return [i for i in self._snapshot() if i.state == "on_belt"]
+        return [i for i in self._live_snapshot() if i.state == "on_belt"]
 
     def held(self) -> list[Item]:
-        return [i for i in self._snapshot() if i.state == "held"]
+        return [i for i in self._live_snapshot() if i.state == "held"]
 
     def remove_by_operator(self, item_id: str) -> str:
         """Mark ``item_id`` as taken away by the operator; returns its previous state.
