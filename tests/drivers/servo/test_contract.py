@@ -231,7 +231,8 @@ def test_a_quick_stop_during_homing_fails_the_homing_at_once_not_at_its_timeout(
     assert not worker.is_alive()
     error = outcome.get("error")
     assert isinstance(error, DeviceFaultError), error
-    assert "S1 left operation enabled while waiting for homing attained" in str(error)
+    # "homing mode" or "homing attained": the quick stop may beat the thread's first wake-up.
+    assert "S1 left operation enabled while waiting for homing" in str(error)
     assert not link.states()["S1"].homed
 
 
