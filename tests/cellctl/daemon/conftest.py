@@ -225,3 +225,19 @@ def wait_for(predicate, timeout_s: float, what: str, poll_s: float = 0.5):
         if time.monotonic() > deadline:
             raise AssertionError(f"{what}: not within {timeout_s} s")
         time.sleep(poll_s)
+
+
+def start_production(daemon: Daemon, timeout_s: float = 30.0) -> dict:
+    """``cellctl start --json``, retried while the only refusal is the air pressure.
+
+    The simulated compressor starts with the daemon and needs about 2 s of
+    plant time to pass the pressure switch (sim_backends/plant/pneumatics.py);
+    on a loaded host Reset can finish sooner, and Start is then refused with
+    "air pressure low" — as on the real cell, where the operator presses
+    Start again.  Any other refusal fails at once."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        result = daemon.cli("start", "--json", timeout_s=60)
+        if result.returncode == 0 or "air pressure low" not in result.stderr or time.monotonic() > deadline:
+            return cli_json(result)
+        time.sleep(0.5)

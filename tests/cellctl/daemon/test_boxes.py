@@ -15,7 +15,7 @@ import pytest
 import yaml
 
 from cellctl.config.loader import load_yaml
-from tests.cellctl.daemon.conftest import SimCell, cli_json as _json, wait_for as _wait
+from tests.cellctl.daemon.conftest import SimCell, cli_json as _json, start_production, wait_for as _wait
 
 PLANT_SPEED = 1.0  # as test_daemon_cell: a loaded CI host starves a faster servo stream (0x8611)
 
@@ -51,8 +51,9 @@ def test_a_full_rack_stops_the_cell_before_the_pick_and_an_exchange_frees_it(cel
 
 
 def _run_the_rack(cell, daemon) -> None:
-    for step in (("mode", "production"), ("reset",), ("start",)):
+    for step in (("mode", "production"), ("reset",)):
         assert _json(daemon.cli(*step, "--json", timeout_s=60))["outcome"] == "done"
+    assert start_production(daemon)["outcome"] == "done"
     boxes = _json(daemon.cli("status", "--json"))["cycle"]["boxes"]
     assert boxes == {"box_set": 1, "total": 1, "in_use": 0, "free": ["box-01"]}
 
@@ -81,8 +82,9 @@ def _run_the_rack(cell, daemon) -> None:
 
     assert "`cellctl clear`, `cellctl reset` and `cellctl start`" in next(
         f["do"] for f in status["attention"] if "box set 1" in f["what"])
-    for step in (("clear",), ("reset",), ("start",)):
+    for step in (("clear",), ("reset",)):
         assert _json(daemon.cli(*step, "--json", timeout_s=60))["outcome"] == "done"
+    assert start_production(daemon)["outcome"] == "done"
     second = _wait(lambda: (i := _plant_item(cell, "second")) and i["state"] in ("in_box", "in_reject") and i,
                    240.0, "the second item boxed after the exchange")
     assert second["state"] == "in_box" and second["box"] == first["box"]

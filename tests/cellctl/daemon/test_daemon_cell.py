@@ -16,7 +16,7 @@ import urllib.request
 
 import pytest
 
-from tests.cellctl.daemon.conftest import SimCell, cli_json as _json, wait_for as _wait
+from tests.cellctl.daemon.conftest import SimCell, cli_json as _json, start_production, wait_for as _wait
 
 PLANT_SPEED = 1.0
 
@@ -37,9 +37,10 @@ def test_the_daemon_runs_the_pick_cycle(cell, tmp_path, socket_folder):
         assert status["devices"] == ["conveyor", "io", "servo"]
         assert "cycle" in status and status["cycle"]["items_done"] == 0
 
-        for step in (("mode", "production"), ("reset",), ("start",)):
+        for step in (("mode", "production"), ("reset",)):
             result = daemon.cli(*step, "--json", timeout_s=60)
             assert _json(result)["outcome"] == "done", result.stdout
+        assert start_production(daemon)["outcome"] == "done"
         assert _json(daemon.cli("status", "--json"))["state"] == "Execute"
 
         cell.sim.post("/items", {"cloth": 3, "id": "daemon-item-1", "x_mm": -700.0, "y_mm": -1500.0,
