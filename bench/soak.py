@@ -85,7 +85,7 @@ def render(report: dict, command: str) -> str:
         "",
         f"Profile `{s['profile']}`, seed {s['seed']}, plant K = {s['speed']:g}, {s['real_time_s'] / 60:.1f} min real "
         f"({s['plant_time_s'] / 3600:.2f} h plant), {s.get('box_changes', 0)} box changes, "
-        f"{platform.machine()} with {_cpus()} CPUs shared with other jobs.",
+        f"{platform.machine()} with {_cpus()} CPUs.",
         "",
         "| figure | value |",
         "|---|---:|",
@@ -235,9 +235,9 @@ def _findings(report: dict) -> list[str]:
         "  the harness looked for its record in set 19 — 1 lost and 2 duplicated in its own figures, with",
         "  no item out of place in the plant; fixed in the harness (8058f1d: no box change while a fed item",
         "  is not yet in the plant's truth).",
-        f"* the 500-item soak of 1d004d5 (the figures above): {_fell_summary(report)} flagged \"no pad held",
-        "  the item over box-NN: it fell during the transfer\" with no vacuum leak or pressure drop injected",
-        "  into their carry.  Polling the plant showed the valves open and the air pressure OK while the",
+        "* the 500-item soak of 1d004d5 (stopped by hand at item 432): 44 items of 8 box sets (5, 6, 15-20)",
+        "  flagged \"no pad held the item over box-NN: it fell during the transfer\" with no vacuum leak or",
+        "  pressure drop injected into their carry.  Polling the plant showed the valves open and the air pressure OK while the",
         "  vacuum switches dropped one by one early in the carry, and the pads' heights differing by 50-97 mm",
         "  during those carries (≤ 5 mm in the healthy box sets): the cups had tipped off the cloth.  The",
         "  cause (the tilt measured on the plant, the posture's drift reproduced in planning) is in the",
@@ -260,6 +260,13 @@ def _findings(report: dict) -> list[str]:
         "  the cell aborted on unreadable safety inputs and lost heartbeats faster than the operator could",
         "  restart it; it was stopped by hand at item 432 (fixed for the next run in 891490b: the lookups",
         "  skip items in a final state).  Its last item, fed but not yet recorded, counts as lost.",
+        "* the 500-item soak of de17525 (the figures above), the first with the level carries and the",
+        "  simulator fix, on a quiet machine: items flagged \"it fell during the transfer\" with no vacuum",
+        f"  leak or pressure drop injected into their carry: {_fell_summary(report)} (44 in the 432 items of",
+        "  1d004d5); the operator acted with no fault injected 14 times (39 in 1d004d5): 13 after a",
+        "  following error (0x8611) of a drive mid-move (6 of them S1's during the carry to the box, the",
+        "  held item flagged at the place: the pads message above), 1 after an over-current (0x2310).  It",
+        "  ran at an even pace to the end (13 s an item, 110 min).",
         "",
         "How this soak differs from the real cell (and why):",
         "",
@@ -286,7 +293,9 @@ def _fell_summary(report: dict) -> str:
     fell = [i for i in report.get("items", [])
             if "fell during the transfer" in (i.get("attention_reason") or "") and i["plant_id"] not in pneumatic]
     sets = sorted({i["shift"] + 1 for i in fell})
-    return f"{len(fell)} items of {len(sets)} box sets ({', '.join(map(str, sets))})"
+    if not fell:
+        return "no item"
+    return f"{len(fell)} item{'s' if len(fell) > 1 else ''} of box set{'s' if len(sets) > 1 else ''} {', '.join(map(str, sets))}"
 
 
 def _first_what(entry: dict) -> str:
