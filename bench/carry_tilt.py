@@ -1,6 +1,6 @@
 """How far the suction pads tip while carrying, before and after the level-carry fix.
 
-The 500-item soak of 1d004d5 flagged 14 items that fell off the cups during
+The 500-item soak of 1d004d5 flagged 44 items that fell off the cups during
 the carry.  `MotionArm` had solved the observation posture near wherever the
 arm stood when the daemon started; the PA-10 is redundant, so that posture
 drifted with the start pose, and joint-space carries from a drifted posture
@@ -185,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
         q_observation = kin.ik(chain_arm.observation_hand_pose(), near=q_drop, tool="hand").joints_rad
     lines += ["",
               "An idealised replay: in the soak the 12th item's heading varies and SIGKILLs restart daemons",
-              "elsewhere, so the drift differs; its falls came in box sets 5 and 6 (docs/reliability.md).  The",
+              "elsewhere, so the drift differs; its falls came in box sets 5, 6 and 15-20 (docs/reliability.md).  The",
               "new planner's observation posture is the taught one whatever the start pose (first table).", ""]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines) + "\n")
