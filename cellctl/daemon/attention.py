@@ -39,6 +39,7 @@ def findings_for(*, state: str, stop_reason: str = "", stop_source: str = "", in
                  boxes: dict[str, Any] | None = None) -> list[dict[str, str]]:
     """The findings for one snapshot of the cell (pure, for tests and docs)."""
     out: list[dict[str, str]] = []
+    items = list(flagged_items)
 
     def add(what: str, do: str) -> None:
         out.append({"what": what, "do": do})
@@ -60,11 +61,22 @@ def findings_for(*, state: str, stop_reason: str = "", stop_source: str = "", in
                 "once the pressure has been back for a few seconds.")
         vacuum = list(inputs.get("vacuum") or [])
         holding = [str(pad) for pad, on in enumerate(vacuum, start=1) if on]
+        # A pick or place that failed with the item still on the cups flags it (cellctl/supervisor/cycle.py).
+        in_pads = [item["item_id"] for item in items
+                   if (item.get("attention") or {}).get("step") in ("pick", "place")]
         if holding and state != "Execute" and held_item is None:
-            add(f"Suction pad(s) {', '.join(holding)} hold something that the ledger does not expect.",
-                "Switch to Maintenance (`cellctl mode maintenance`), hold the item, release it with "
-                "`cellctl io --force valve_N=0` for each pad, put it aside and resolve it with "
-                "`cellctl resolve ITEM --outcome rejected --note TEXT`; Start is refused until the pads are free.")
+            release = ("Switch to Maintenance (`cellctl mode maintenance`), hold the item, release it with "
+                       "`cellctl io --force valve_N=0` for each pad, ")
+            if len(in_pads) == 1:
+                add(f"Suction pad(s) {', '.join(holding)} hold something: most likely item {in_pads[0]}, "
+                    "flagged when its cycle stopped at the pick or the place.",
+                    release + "put it into its box or aside and record which with "
+                    f"`cellctl resolve {in_pads[0]} --outcome placed|rejected --note TEXT`; "
+                    "Start is refused until the pads are free.")
+            else:
+                add(f"Suction pad(s) {', '.join(holding)} hold something that the ledger does not expect.",
+                    release + "put it aside and resolve it with `cellctl resolve ITEM --outcome rejected "
+                    "--note TEXT`; Start is refused until the pads are free.")
         elif held_item is not None and state != "Execute":
             if holding:
                 add(f"Item {held_item} is held by the suction pads.",
@@ -101,7 +113,6 @@ def findings_for(*, state: str, stop_reason: str = "", stop_source: str = "", in
     elif state == "Stopped" and stop_source not in ("", "controller", "shutdown"):
         add(f"The cell is stopped ({stop_reason or 'Stop from ' + stop_source}).",
             "`cellctl reset` and `cellctl start` to produce again.")
-    items = list(flagged_items)
     for item in items[:MAX_ITEMS_LISTED]:
         attention = item.get("attention") or {}
         step = attention.get("step") or "?"

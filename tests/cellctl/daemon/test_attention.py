@@ -161,3 +161,18 @@ def test_a_rack_with_every_box_given_out_asks_for_a_box_exchange(state, first_wo
     assert len(findings) == 1  # not also the generic "the pick cycle failed"
     assert findings_for(state=state, inputs=HEALTHY, boxes={**boxes, "free": ["box-12"], "in_use": 11}) == (
         [] if state == "Execute" else findings_for(state=state, inputs=HEALTHY))
+
+
+def test_pads_holding_an_item_flagged_at_the_place_name_that_item():
+    # The soak's following errors mid-carry: the ledger flags the item at the place, the cups still hold it.
+    flagged = [{"item_id": "item-9", "attention": {"step": "place", "reason": "place failed: 0x8611"}},
+               {"item_id": "item-3", "attention": {"step": "index", "reason": "index failed"}}]
+    findings = findings_for(state="Aborted", inputs=_inputs(vacuum=[True] * 4), flagged_items=flagged)
+    pads = findings[0]
+    assert "most likely item item-9" in pads["what"] and "does not expect" not in pads["what"]
+    assert "cellctl resolve item-9 --outcome placed|rejected" in pads["do"] and "valve_N=0" in pads["do"]
+    assert sum(f["what"].startswith("Item ") for f in findings) == 2  # both still listed
+
+    two = flagged + [{"item_id": "item-4", "attention": {"step": "pick", "reason": "pick failed"}}]
+    unknown = findings_for(state="Aborted", inputs=_inputs(vacuum=[True] * 4), flagged_items=two)[0]
+    assert "does not expect" in unknown["what"] and "cellctl resolve ITEM" in unknown["do"]
