@@ -237,8 +237,9 @@ def _findings(report: dict) -> list[str]:
         "  is not yet in the plant's truth).",
         "* the 500-item soak of 1d004d5 (stopped by hand at item 432): 44 items of 8 box sets (5, 6, 15-20)",
         "  flagged \"no pad held the item over box-NN: it fell during the transfer\" with no vacuum leak or",
-        "  pressure drop injected into their carry.  Polling the plant showed the valves open and the air pressure OK while the",
-        "  vacuum switches dropped one by one early in the carry, and the pads' heights differing by 50-97 mm",
+        "  pressure drop injected into their carry.  Polling the plant showed the valves open and the air",
+        "  pressure OK while the vacuum switches dropped one by one early in the carry, and the pads'",
+        "  heights differing by 50-97 mm",
         "  during those carries (≤ 5 mm in the healthy box sets): the cups had tipped off the cloth.  The",
         "  cause (the tilt measured on the plant, the posture's drift reproduced in planning) is in the",
         "  controller:",
@@ -263,10 +264,10 @@ def _findings(report: dict) -> list[str]:
         "* the 500-item soak of de17525 (the figures above), the first with the level carries and the",
         "  simulator fix, on a quiet machine: items flagged \"it fell during the transfer\" with no vacuum",
         f"  leak or pressure drop injected into their carry: {_fell_summary(report)} (44 in the 432 items of",
-        "  1d004d5); the operator acted with no fault injected 14 times (39 in 1d004d5): 13 after a",
-        "  following error (0x8611) of a drive mid-move (6 of them S1's during the carry to the box, the",
-        "  held item flagged at the place: the pads message above), 1 after an over-current (0x2310).  It",
-        "  ran at an even pace to the end (13 s an item, 110 min).",
+        "  1d004d5); the operator acted with no fault injected (39 times in 1d004d5)",
+        f"  {_spontaneous_summary(spontaneous)}.",
+        f"  It ran at an even pace to the end ({s['real_time_s'] / max(1, s['items']):.0f} s an item,"
+        f" {s['real_time_s'] / 60:.0f} min).",
         "",
         "How this soak differs from the real cell (and why):",
         "",
@@ -292,10 +293,20 @@ def _fell_summary(report: dict) -> str:
                  if f.get("kind") in ("vacuum_leak", "air_pressure_drop")}
     fell = [i for i in report.get("items", [])
             if "fell during the transfer" in (i.get("attention_reason") or "") and i["plant_id"] not in pneumatic]
-    sets = sorted({i["shift"] + 1 for i in fell})
     if not fell:
         return "no item"
-    return f"{len(fell)} item{'s' if len(fell) > 1 else ''} of box set{'s' if len(sets) > 1 else ''} {', '.join(map(str, sets))}"
+    sets = ", ".join(str(n) for n in sorted({i["shift"] + 1 for i in fell}))
+    return f"{len(fell)} item(s) of box set(s) {sets}"
+
+
+def _spontaneous_summary(spontaneous: list[dict]) -> str:
+    """'N times: a after a following error (0x8611) …' from the operator entries with no fault active."""
+    text = [json.dumps(e) for e in spontaneous]
+    following = sum("0x8611" in t for t in text)
+    pads = sum("0x8611" in t and _first_what(e).startswith("Suction pad") for t, e in zip(text, spontaneous))
+    current = sum("0x2310" in t and "0x8611" not in t for t in text)
+    return (f"{len(spontaneous)} times: {following} after a following error (0x8611) of a drive mid-move ({pads} with"
+            f" the held item flagged at the place: the pads message above), {current} after an over-current (0x2310)")
 
 
 def _first_what(entry: dict) -> str:

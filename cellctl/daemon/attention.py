@@ -61,10 +61,10 @@ def findings_for(*, state: str, stop_reason: str = "", stop_source: str = "", in
                 "once the pressure has been back for a few seconds.")
         vacuum = list(inputs.get("vacuum") or [])
         holding = [str(pad) for pad, on in enumerate(vacuum, start=1) if on]
-        # A pick or place that failed with the item still on the cups flags it (cellctl/supervisor/cycle.py).
-        in_pads = [item["item_id"] for item in items
-                   if (item.get("attention") or {}).get("step") in ("pick", "place")]
         if holding and state != "Execute" and held_item is None:
+            # A pick or place that failed with the item still on the cups flags it (cellctl/supervisor/cycle.py).
+            in_pads = [item["item_id"] for item in items
+                       if (item.get("attention") or {}).get("step") in ("pick", "place")]
             release = ("Switch to Maintenance (`cellctl mode maintenance`), hold the item, release it with "
                        "`cellctl io --force valve_N=0` for each pad, ")
             if len(in_pads) == 1:
