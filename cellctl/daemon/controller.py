@@ -185,7 +185,7 @@ class PackMLController:
     def items(self, limit: int = 100) -> list[dict[str, Any]]:
         if self.ledger is None:
             return []
-        # cellctl.ledger.store.Ledger: the last ``limit`` items, oldest first.
+        # cellctl.ledger.Ledger: the last ``limit`` items, oldest first.
         return self.ledger.items_as_dicts(limit=limit)
 
     def logs(self, lines: int = 50) -> list[dict[str, Any]]:

@@ -46,7 +46,7 @@ UNIT_MODES = ("production", "maintenance", "manual")
 
 # Joint and output names: short identifiers, never paths or free text.
 NAME_PATTERN = r"^[A-Za-z][A-Za-z0-9_.-]{0,63}$"
-# Ledger item ids ("item-<16 hex>", cellctl.ledger.store): the ledger allows 128 characters.
+# Ledger item ids ("item-<16 hex>", cellctl.ledger.Ledger): the ledger allows 128 characters.
 ITEM_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.:-]{0,127}$"
 MAX_NOTE_CHARS = 500
 

@@ -1,8 +1,12 @@
 """The item ledger (SQLite, WAL, synchronous=FULL) and the item lifecycle.
 
-* :mod:`~cellctl.ledger.store` -- :class:`Ledger`: items, photos and models
+* :mod:`~cellctl.ledger.api` -- :class:`Ledger`: items, photos and models
   (path + SHA-256), recognitions, pick/place steps, boxes, PackML transitions;
   restart recovery (:meth:`Ledger.recover`).
+* :mod:`~cellctl.ledger.records` -- the frozen records it hands out
+  (:class:`ItemRecord`, :class:`StepRecord`, :class:`Recognition`).
+* :mod:`~cellctl.ledger.database` -- the SQLite file: what is refused, the
+  one-writer lock, migrations, write transactions (:class:`LedgerError`).
 * :mod:`~cellctl.ledger.recorder` -- :class:`TransitionRecorder`, the machine
   listener that commits PackML transitions from its own thread.
 * :mod:`~cellctl.ledger.lifecycle` -- the validated item states and steps.
@@ -18,7 +22,9 @@ import os
 from pathlib import Path
 
 from cellctl.ledger.lifecycle import ItemState, ItemTransitionError
-from cellctl.ledger.store import ItemRecord, Ledger, LedgerError, Recognition, StepRecord, sha256_file
+from cellctl.ledger.api import Ledger, sha256_file
+from cellctl.ledger.database import LedgerError
+from cellctl.ledger.records import ItemRecord, Recognition, StepRecord
 from cellctl.ledger.recorder import TransitionRecorder
 
 

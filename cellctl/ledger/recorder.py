@@ -28,7 +28,7 @@ import threading
 from typing import Any
 
 from cellctl.errors import CellError, SupervisorError
-from cellctl.ledger.store import Ledger
+from cellctl.ledger.api import Ledger
 from cellctl.logs import get_logger
 
 log = get_logger("ledger.recorder")

@@ -5,7 +5,7 @@ then its bytes are mutated: flipped bytes in the header and in pages, cut
 files, zeroed or repeated pages, random bytes.  Opening it read-only and
 listing the items (``cellctl items``), and opening it read-write with
 recovery (the controller's start-up) must give the records or
-:class:`~cellctl.ledger.store.LedgerError` (an InputError, exit code 2) —
+:class:`~cellctl.ledger.LedgerError` (an InputError, exit code 2) —
 never sqlite3's exceptions or a ValueError from a state name that is not one.
 """
 

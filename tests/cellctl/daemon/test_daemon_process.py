@@ -10,7 +10,7 @@ import stat
 import subprocess
 import time
 
-from cellctl.ledger.store import Ledger
+from cellctl.ledger import Ledger
 
 
 def _json(result) -> dict:

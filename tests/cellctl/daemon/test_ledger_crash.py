@@ -7,8 +7,8 @@ present exactly once, in a state that tells the operator what happened."
 
 One ``cellctl sim serve`` (K× real time) for the module; per round a daemon
 subprocess (``cellctl daemon --config cell.daemon.yaml``) with the ledger's
-kill hook (``CELLCTL_TEST_HOOKS=1 CELLCTL_LEDGER_KILL_AT=METHOD[/STEP]:before|after``,
-cellctl/ledger/store.py): Reset, Start, one item fed at the entry; the daemon
+kill hook (``CELLCTL_LEDGER_KILL_AT=METHOD[/STEP]:before|after``, the daemon run
+under tests/cellctl/ledger/kill_hook.py): Reset, Start, one item fed at the entry; the daemon
 dies at the FIRST write of that kind (returncode -9).  Then it is restarted
 (its start-up runs ``recover()``) and the ledger file is read: integrity,
 the items, their states.  The operator then takes whatever the kill left on
@@ -155,8 +155,9 @@ class DaemonRun:
         if trace:
             env["CELLCTL_LEDGER_TRACE"] = str(trace)
         self._log = open(self.log_path, "wb")
+        under_hook = ["-m", "tests.cellctl.ledger.kill_hook"] if kill_at or trace else []
         self.process = subprocess.Popen(
-            [PYTHON, "-m", "cellctl", "daemon", "--config", str(cell.config_path),
+            [PYTHON, *under_hook, "-m", "cellctl", "daemon", "--config", str(cell.config_path),
              "--socket", str(cell.socket_path), "--audit", str(cell.folder / "audit.jsonl"),
              "--ledger", str(self.ledger), "--plant-speed", repr(cell.speed), "--period", "0.02"],
             cwd=REPO, env=env, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,

@@ -1,4 +1,5 @@
-"""The crash-test hook of ``Ledger._write()``: a controller SIGKILLed at its
+"""The crash-test hook (tests/cellctl/ledger/kill_hook.py, on the write
+observer point of cellctl.ledger.database): a controller SIGKILLed at its
 N-th write, before or after COMMIT, leaves an intact ledger that holds exactly
 the writes before N (before) or up to N (after); ``recover()`` then tells the
 operator what happened to the item.
@@ -19,9 +20,13 @@ from pathlib import Path
 
 import pytest
 
-from cellctl.ledger import ItemState, Ledger, LedgerError, schema
-from cellctl.ledger import store
+from cellctl.ledger import ItemState, Ledger, schema
+from cellctl.ledger import database
 from cellctl.ledger.lifecycle import STEP_OF_STATE
+from tests.cellctl.ledger import kill_hook
+
+REPO = Path(__file__).resolve().parents[3]
+UNDER_THE_HOOK = [sys.executable, "-m", "tests.cellctl.ledger.kill_hook"]
 
 ITEM = "shirt-7"
 # (method, args) of one item's life: what PickCycle calls, in order.
@@ -71,11 +76,11 @@ def _run_child(folder: Path, kill_at: str | None) -> tuple[subprocess.CompletedP
     photo, model = _files(folder)
     trace = folder / "trace.jsonl"
     env = {k: v for k, v in os.environ.items() if not k.startswith("CELLCTL_")}
-    env.update(CELLCTL_TEST_HOOKS="1", CELLCTL_LEDGER_TRACE=str(trace))
+    env.update(CELLCTL_LEDGER_TRACE=str(trace))
     if kill_at is not None:
         env["CELLCTL_LEDGER_KILL_AT"] = kill_at
-    done = subprocess.run([sys.executable, "-c", CHILD, str(folder / "ledger.sqlite3"), str(photo), str(model),
-                           json.dumps(LIFE)], env=env, capture_output=True, text=True, timeout=60)
+    done = subprocess.run([*UNDER_THE_HOOK, "-c", CHILD, str(folder / "ledger.sqlite3"), str(photo), str(model),
+                           json.dumps(LIFE)], cwd=REPO, env=env, capture_output=True, text=True, timeout=60)
     lines = [json.loads(line) for line in trace.read_text().splitlines()] if trace.exists() else []
     return done, lines
 
@@ -165,23 +170,53 @@ def test_kill_at_the_first_place_before_commit_keeps_the_item_held(tmp_path):
 
 
 @pytest.mark.parametrize("value", ["0:before", "3:during", "x-y:after", "begin_step#0:before", ":after"])
-def test_a_malformed_kill_point_is_a_one_line_error(tmp_path, monkeypatch, value):
+def test_a_malformed_kill_point_is_a_one_line_error(value):
+    with pytest.raises(ValueError, match="CELLCTL_LEDGER_KILL_AT") as caught:
+        kill_hook.install_from_environment({"CELLCTL_LEDGER_KILL_AT": value})
+    assert "\n" not in str(caught.value)
+    assert database.observe_writes(None) is None  # nothing was installed
+
+
+def test_the_launcher_refuses_a_malformed_kill_point_before_the_program_runs(tmp_path):
+    env = {**os.environ, "CELLCTL_LEDGER_KILL_AT": "3:during"}
+    done = subprocess.run([*UNDER_THE_HOOK, "-m", "cellctl", "--help"],
+                          cwd=REPO, env=env, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 1 and done.stdout == ""
+    assert done.stderr.strip().splitlines() == [
+        "kill_hook: CELLCTL_LEDGER_KILL_AT='3:during': expected N:before, N:after or METHOD[/STEP][#K]:before|after"]
+
+
+def test_production_code_reads_none_of_the_hook_variables(tmp_path, monkeypatch):
     monkeypatch.setenv("CELLCTL_TEST_HOOKS", "1")
-    monkeypatch.setenv("CELLCTL_LEDGER_KILL_AT", value)
-    try:
-        with pytest.raises(LedgerError, match="CELLCTL_LEDGER_KILL_AT") as caught:
-            Ledger.open(tmp_path / "ledger.sqlite3")
-        assert "\n" not in str(caught.value)
-    finally:
-        monkeypatch.delenv("CELLCTL_LEDGER_KILL_AT")
-        store._load_write_hook()
-
-
-def test_without_test_hooks_the_variables_do_nothing(tmp_path, monkeypatch):
-    monkeypatch.delenv("CELLCTL_TEST_HOOKS", raising=False)
     monkeypatch.setenv("CELLCTL_LEDGER_KILL_AT", "1:before")
     monkeypatch.setenv("CELLCTL_LEDGER_TRACE", str(tmp_path / "trace.jsonl"))
     with Ledger.open(tmp_path / "ledger.sqlite3") as book:  # would die at its first write
         book.add_item("a")
-        assert store._WRITE_HOOK is None
+        assert book.item("a").state is ItemState.ARRIVED
     assert not (tmp_path / "trace.jsonl").exists()
+
+
+def test_the_write_observer_sees_begun_committing_committed_and_nothing_of_a_rolled_back_write(ledger):
+    seen: list[str] = []
+
+    class Observer:
+        def begun(self):
+            seen.append("begun")
+            return len(seen)
+
+        def committing(self, token):
+            seen.append(f"committing {token}")
+
+        def committed(self, token):
+            seen.append(f"committed {token}")
+
+    assert database.observe_writes(Observer()) is None
+    try:
+        ledger.add_item("a")
+        with pytest.raises(Exception, match="unknown step"):
+            ledger.begin_step("a", "fly")  # refused before its transaction
+        with pytest.raises(Exception, match="needs state"):
+            ledger.begin_step("a", "pick")  # refused inside it: rolled back
+    finally:
+        database.observe_writes(None)
+    assert seen == ["begun", "committing 1", "committed 1", "begun"]

@@ -1,20 +1,21 @@
-"""The item ledger: one SQLite file that survives power cuts.
+"""The Ledger API: items, photos and models, recognitions, pick/place steps,
+boxes and box sets, PackML transitions, and the restart recovery.
 
-Durability
-----------
-``journal_mode=WAL`` and ``synchronous=FULL``: every method that changes
-something runs in its own ``BEGIN IMMEDIATE ... COMMIT`` and returns only
-after the commit reached the disk.  The API is shaped so that the record is
-committed BEFORE the physical step that depends on it::
+Record before you move
+----------------------
+Every method that changes something commits (:meth:`LedgerFile.write
+<cellctl.ledger.database.LedgerFile.write>`: one transaction, ``synchronous=FULL``)
+before it returns, and the API is shaped so that the record is committed
+BEFORE the physical step that depends on it::
 
     ledger.begin_step(item_id, "pick")   # committed: the item is "picking"
     arm.descend(); valves.open(); ...    # the physical step
     ledger.end_step(item_id, "pick", ok=True)
 
-If the controller dies between the two calls, the next
-:meth:`Ledger.recover` finds the open step and marks the item
-``needs_attention`` with that step and what the operator should check
-(exactly once: an item already marked is not marked again).
+If the controller dies between the two calls, the next :meth:`Ledger.recover`
+finds the open step and marks the item ``needs_attention`` with that step and
+what the operator should check (exactly once: an item already marked is not
+marked again).
 
 Never lose, never duplicate
 ---------------------------
@@ -23,39 +24,37 @@ Never lose, never duplicate
 * :meth:`Ledger.begin_step` of a step that is already open returns it,
   :meth:`Ledger.end_step` of a step that already ended the same way is a
   no-op: a caller that retries after a crash does not double-record.
-* A file that is not a ledger (corrupt, foreign, from a newer cellctl) is
-  refused with a :class:`LedgerError` (exit code 2) and is never written:
-  identity and ``quick_check`` are read before the journal mode is set.
-* One controller at a time: a read-write open takes an exclusive ``flock`` on
-  ``PATH.lock`` (released by the kernel even on SIGKILL).  Read-only opens
-  (``cellctl items``) need no lock and never run recovery.
+* The file itself (what is refused, the one-writer lock, migrations) is
+  :mod:`cellctl.ledger.database`; the item states and steps are
+  :mod:`cellctl.ledger.lifecycle`.
 
 Thread safety: one connection guarded by a lock; every method may be called
 from any thread (the PackML listener runs in whichever thread made the
 transition).
+
+>>> import tempfile, pathlib
+>>> folder = tempfile.TemporaryDirectory()
+>>> with Ledger.open(pathlib.Path(folder.name) / "ledger.sqlite3") as book:
+...     _ = book.add_item("shirt-7")
+...     _ = book.begin_step("shirt-7", "model")
+...     [(r.item_id, r.attention_step) for r in book.recover()]
+[('shirt-7', 'model')]
+>>> folder.cleanup()
 """
 
 from __future__ import annotations
 
-import fcntl
-import functools
 import hashlib
-import json
 import os
-import signal
 import sqlite3
-import sys
-import threading
 import uuid
-from collections.abc import Callable, Iterable, Iterator
-from contextlib import contextmanager
-from dataclasses import asdict, dataclass
+from collections.abc import Callable, Iterable
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
 from cellctl.errors import InputError
-from cellctl.ledger import schema
+from cellctl.ledger.database import LedgerError, LedgerFile, damage_is_ledger_error
 from cellctl.ledger.lifecycle import (
     STEP_OF_STATE,
     STEPS,
@@ -64,37 +63,16 @@ from cellctl.ledger.lifecycle import (
     attention_check,
     check_transition,
 )
+from cellctl.ledger.records import (
+    ItemRecord,
+    Recognition,
+    StepRecord,
+    recognition_from_row,
+    step_from_row,
+)
 from cellctl.logs import get_logger
 
 log = get_logger("ledger")
-
-_SQLITE_MAGIC = b"SQLite format 3\x00"
-
-
-class LedgerError(InputError):
-    """The ledger file is unusable (corrupt, foreign, newer, missing, in use)."""
-
-    def __init__(self, message: str) -> None:
-        # One line: SQLite's texts may carry the schema's SQL or a multi-line report.
-        super().__init__(" ".join(str(message).split()))
-
-
-def _damage_is_ledger_error(*also: type[Exception]):
-    """Reads of a file that passed ``quick_check`` can still meet damaged records
-    (bad UTF-8, an index that disagrees with its table, a changed schema):
-    those are a LedgerError, not sqlite3's or Python's exceptions (tests/fuzz)."""
-
-    def decorate(method):
-        @functools.wraps(method)
-        def wrapper(self, *args, **kwargs):
-            try:
-                return method(self, *args, **kwargs)
-            except (sqlite3.DatabaseError, IndexError, UnicodeDecodeError, *also) as err:
-                raise LedgerError(f"{self.path}: ledger is corrupt ({type(err).__name__}: {err})") from err
-
-        return wrapper
-
-    return decorate
 
 
 def utc_now() -> datetime:
@@ -117,80 +95,16 @@ def sha256_file(path: str | Path) -> str:
     return digest.hexdigest()
 
 
-@dataclass(frozen=True)
-class Recognition:
-    iteration: int
-    x_mm: float
-    y_mm: float
-    z_mm: float
-    theta_deg: float
-    fitness: float
-    found: bool
-    elapsed_ms: float | None
-    recognized_at: str
-
-
-@dataclass(frozen=True)
-class StepRecord:
-    item_id: str
-    step: str
-    attempt: int
-    started_at: str
-    finished_at: str | None
-    outcome: str | None
-    detail: str
-
-
-@dataclass(frozen=True)
-class ItemRecord:
-    item_id: str
-    state: ItemState
-    arrived_at: str
-    updated_at: str
-    finished_at: str | None
-    photo_path: str | None
-    photo_sha256: str | None
-    model_path: str | None
-    model_sha256: str | None
-    box: str | None
-    reject_reason: str | None
-    attention_step: str | None
-    attention_reason: str | None
-    attention_check: str | None
-    #: The open step, if any.
-    current_step: str | None
-    #: The latest recognition, if any.
-    pose: Recognition | None
-    #: The box set ``box`` belongs to (``cellctl boxes exchange`` starts a new one).
-    box_set: int | None = None
-
-    def as_dict(self) -> dict[str, Any]:
-        """The JSON shape of ``cellctl items --json`` (one object per item)."""
-        data = asdict(self)
-        data["state"] = self.state.value
-        pose = data.pop("pose")
-        data["pose"] = (
-            {k: pose[k] for k in ("x_mm", "y_mm", "z_mm", "theta_deg")} if pose is not None else None
-        )
-        data["fitness"] = pose["fitness"] if pose is not None else None
-        data["found"] = pose["found"] if pose is not None else None
-        data["recognized_at"] = pose["recognized_at"] if pose is not None else None
-        attention = {k: data.pop(f"attention_{k}") for k in ("step", "reason", "check")}
-        data["attention"] = attention if self.state is ItemState.NEEDS_ATTENTION else None
-        return data
-
-
 class Ledger:
     """The item ledger.  Open with :meth:`open`; use as a context manager."""
 
-    def __init__(self, connection: sqlite3.Connection, path: Path, *, readonly: bool,
-                 lock_handle: Any, now: Callable[[], datetime]) -> None:
-        self._db = connection
-        self.path = path
-        self.readonly = readonly
-        self._lock_handle = lock_handle
+    def __init__(self, file: LedgerFile, *, now: Callable[[], datetime]) -> None:
+        self._file = file
+        self._db = file.connection
+        self._lock = file.lock
+        self.path = file.path
+        self.readonly = file.readonly
         self._now = now
-        self._lock = threading.RLock()
         self.session_id: int | None = None
 
     # -- opening -----------------------------------------------------------
@@ -203,111 +117,23 @@ class Ledger:
         Read-write opens migrate the schema and start a session; they do not
         run :meth:`recover` -- the controller calls it once at start-up.
         """
-        path = Path(path)
+        file = LedgerFile.open(Path(path), readonly=readonly, create=create, stamp=lambda: _iso(now()))
+        ledger = cls(file, now=now)
         if not readonly:
-            _load_write_hook()
-        exists = path.exists()
-        if not exists and (readonly or not create):
-            raise LedgerError(f"{path}: no ledger there")
-        if exists:
-            _check_header(path)
-        elif not path.parent.exists():
             try:
-                path.parent.mkdir(parents=True, exist_ok=True)
-            except OSError as err:
-                raise LedgerError(f"{path.parent}: cannot create the ledger folder: {err.strerror or err}") from err
-        lock_handle = None if readonly else _take_lock(path)
-        try:
-            connection = _connect(path, readonly=readonly)
-        except BaseException:
-            _release_lock(lock_handle)
-            raise
-        ledger = cls(connection, path, readonly=readonly, lock_handle=lock_handle, now=now)
-        try:
-            ledger._prepare()
-        except (sqlite3.DatabaseError, UnicodeDecodeError, IndexError) as err:
-            # A damaged schema text may not even decode (third long fuzz run).
-            ledger.close()
-            raise LedgerError(f"{path}: not a readable ledger (corrupt database: {type(err).__name__}: {err})") from err
-        except BaseException:
-            ledger.close()
-            raise
+                ledger._start_session()
+            except BaseException:
+                ledger.close()
+                raise
         return ledger
 
-    def _prepare(self) -> None:
-        db = self._db
-        try:
-            application_id = db.execute("PRAGMA application_id").fetchone()[0]
-            version = db.execute("PRAGMA user_version").fetchone()[0]
-            tables = db.execute("SELECT count(*) FROM sqlite_master").fetchone()[0]
-        except sqlite3.DatabaseError as err:
-            raise LedgerError(f"{self.path}: not a readable ledger (corrupt database: {err})") from err
-        fresh = application_id == 0 and version == 0 and tables == 0
-        if fresh and self.readonly:
-            raise LedgerError(f"{self.path}: empty database, not a ledger yet")
-        if not fresh and application_id != schema.APPLICATION_ID:
-            raise LedgerError(
-                f"{self.path}: not a cellctl ledger (an SQLite database of another application, "
-                f"application_id {application_id:#010x}); refusing to touch it"
-            )
-        if version < 0:  # a damaged header: user_version is signed (the long fuzz run found -N)
-            raise LedgerError(f"{self.path}: ledger is corrupt (schema version {version}); it was not modified")
-        if version > schema.SCHEMA_VERSION:
-            raise LedgerError(
-                f"{self.path}: ledger schema v{version} is newer than this cellctl knows "
-                f"(v{schema.SCHEMA_VERSION}); upgrade cellctl"
-            )
-        if not fresh:
-            problem = self._quick_check()
-            if problem != "ok":
-                raise LedgerError(f"{self.path}: ledger is corrupt ({problem}); it was not modified")
-        if self.readonly:
-            if version < schema.SCHEMA_VERSION:
-                raise LedgerError(
-                    f"{self.path}: ledger schema v{version} is older than v{schema.SCHEMA_VERSION}; "
-                    "start the controller once to migrate it"
-                )
-            return
-        try:
-            mode = db.execute("PRAGMA journal_mode=WAL").fetchone()[0]
-            db.execute("PRAGMA synchronous=FULL")
-            db.execute("PRAGMA foreign_keys=ON")
-        except sqlite3.DatabaseError as err:
-            raise LedgerError(f"{self.path}: cannot set up the ledger: {err}") from err
-        if mode.lower() != "wal":
-            raise LedgerError(f"{self.path}: the file system refused WAL mode (got {mode!r})")
-        self._migrate(version)
-        with self._write() as cur:
+    def _start_session(self) -> None:
+        with self._file.write() as cur:
             cur.execute("INSERT INTO sessions(started_at, pid) VALUES (?, ?)", (self._stamp(), os.getpid()))
             self.session_id = cur.lastrowid
 
-    def _migrate(self, version: int) -> None:
-        for index in range(version, schema.SCHEMA_VERSION):
-            with self._write() as cur:
-                if index == 0:
-                    cur.execute(f"PRAGMA application_id={schema.APPLICATION_ID}")
-                for statement in _statements(schema.MIGRATIONS[index]):
-                    cur.execute(statement)
-                if index == 0:
-                    cur.execute("INSERT INTO meta(key, value) VALUES ('created_at', ?)", (self._stamp(),))
-                cur.execute(f"PRAGMA user_version={index + 1}")
-            log.info("ledger_migrated", path=str(self.path), to_version=index + 1)
-
-    def _quick_check(self) -> str:
-        try:
-            rows = self._db.execute("PRAGMA quick_check").fetchall()
-        except sqlite3.DatabaseError as err:
-            return str(err)
-        # SQLite's report spans lines ("*** in database main ***\nPage 3: ..."); the error is one line.
-        return "ok" if rows == [("ok",)] else "; ".join(" ".join(str(r[0]).split()) for r in rows[:3])
-
     def close(self) -> None:
-        with self._lock:
-            try:
-                self._db.close()
-            finally:
-                _release_lock(self._lock_handle)
-                self._lock_handle = None
+        self._file.close()
 
     def __enter__(self) -> "Ledger":
         return self
@@ -319,24 +145,19 @@ class Ledger:
 
     @property
     def schema_version(self) -> int:
-        with self._lock:
-            return self._db.execute("PRAGMA user_version").fetchone()[0]
+        return self._file.schema_version
 
     @property
     def journal_mode(self) -> str:
-        with self._lock:
-            return self._db.execute("PRAGMA journal_mode").fetchone()[0]
+        return self._file.journal_mode
 
     @property
     def synchronous(self) -> int:
         """2 is FULL."""
-        with self._lock:
-            return self._db.execute("PRAGMA synchronous").fetchone()[0]
+        return self._file.synchronous
 
     def integrity_check(self) -> str:
-        with self._lock:
-            rows = self._db.execute("PRAGMA integrity_check").fetchall()
-        return "ok" if rows == [("ok",)] else "; ".join(str(r[0]) for r in rows)
+        return self._file.integrity_check()
 
     # -- items -------------------------------------------------------------
 
@@ -349,7 +170,7 @@ class Ledger:
         """Record an arrival; idempotent for an id that is already there."""
         item_id = item_id or self.new_item_id()
         _check_id(item_id)
-        with self._write() as cur:
+        with self._file.write() as cur:
             now = self._stamp()
             cur.execute(
                 "INSERT OR IGNORE INTO items(item_id, state, arrived_at, updated_at) VALUES (?, ?, ?, ?)",
@@ -368,7 +189,7 @@ class Ledger:
         """
         photo_hash = photo_sha256 or sha256_file(photo_path)
         model_hash = model_sha256 or sha256_file(model_path)
-        with self._write() as cur:
+        with self._file.write() as cur:
             row = self._row(cur, item_id)
             if row["model_sha256"] is not None:
                 if (row["photo_sha256"], row["model_sha256"]) == (photo_hash, model_hash):
@@ -393,7 +214,7 @@ class Ledger:
         spec = STEPS.get(step)
         if spec is None:
             raise ItemTransitionError(f"unknown step {step!r}; steps are {', '.join(STEPS)}")
-        with self._write() as cur:
+        with self._file.write() as cur:
             row = self._row(cur, item_id)
             open_step = self._open_step(cur, item_id)
             if open_step is not None:
@@ -431,7 +252,7 @@ class Ledger:
         if spec is None:
             raise ItemTransitionError(f"unknown step {step!r}; steps are {', '.join(STEPS)}")
         outcome = "ok" if ok else "failed"
-        with self._write() as cur:
+        with self._file.write() as cur:
             row = self._row(cur, item_id)
             open_step = self._open_step(cur, item_id)
             if open_step is None or open_step.step != step:
@@ -472,7 +293,7 @@ class Ledger:
         values = (x_mm, y_mm, z_mm, theta_deg, fitness)
         if not all(isinstance(v, (int, float)) and v == v and abs(v) != float("inf") for v in values):
             raise InputError(f"item {item_id}: recognition values must be finite numbers, got {values}")
-        with self._write() as cur:
+        with self._file.write() as cur:
             self._row(cur, item_id)
             iteration = cur.execute(
                 "SELECT coalesce(max(iteration), 0) + 1 FROM recognitions WHERE item_id=?", (item_id,)
@@ -486,7 +307,7 @@ class Ledger:
 
     def reject(self, item_id: str, reason: str) -> ItemRecord:
         """Reject the item (closing its open step); idempotent when already rejected."""
-        with self._write() as cur:
+        with self._file.write() as cur:
             row = self._row(cur, item_id)
             state = self._stored_state(row)
             if state is ItemState.REJECTED:
@@ -500,7 +321,7 @@ class Ledger:
 
     def mark_attention(self, item_id: str, reason: str, *, step: str | None = None) -> ItemRecord:
         """Ask the operator to look at the item; idempotent when already marked."""
-        with self._write() as cur:
+        with self._file.write() as cur:
             row = self._row(cur, item_id)
             state = self._stored_state(row)
             if state is ItemState.NEEDS_ATTENTION:
@@ -514,7 +335,7 @@ class Ledger:
     def resolve(self, item_id: str, outcome: ItemState | str, note: str) -> ItemRecord:
         """The operator's decision for an item that needs attention."""
         target = ItemState(outcome)
-        with self._write() as cur:
+        with self._file.write() as cur:
             row = self._row(cur, item_id)
             state = self._stored_state(row)
             check_transition(item_id, state, target)
@@ -555,7 +376,7 @@ class Ledger:
         """
         if not note.strip():
             raise ItemTransitionError("a box exchange needs a note (who shipped the boxes, where to)")
-        with self._write() as cur:
+        with self._file.write() as cur:
             busy = cur.execute(
                 "SELECT item_id, state FROM items WHERE state IN (?, ?, ?) OR item_id IN "
                 "(SELECT item_id FROM steps WHERE step = 'place' AND finished_at IS NULL) ORDER BY rowid",
@@ -585,14 +406,14 @@ class Ledger:
 
     # An id of the table scan that its key does not find (ItemTransitionError, or a None row:
     # TypeError): the index disagrees with the table.
-    @_damage_is_ledger_error(ItemTransitionError, TypeError)
+    @damage_is_ledger_error(ItemTransitionError, TypeError)
     def recover(self) -> list[ItemRecord]:
         """After a restart: mark every item caught mid-cycle ``needs_attention``.
 
         Items in a final state or already marked are left alone, so calling
         this twice (or after two restarts) marks each item exactly once.
         """
-        with self._write() as cur:
+        with self._file.write() as cur:
             rows = cur.execute(
                 "SELECT item_id, state FROM items WHERE state NOT IN (?, ?, ?) ORDER BY rowid",
                 (ItemState.PLACED.value, ItemState.REJECTED.value, ItemState.NEEDS_ATTENTION.value),
@@ -618,7 +439,7 @@ class Ledger:
     def record_transition(self, transition: Any) -> None:
         """A :class:`~cellctl.supervisor.packml.PackMLMachine` listener."""
         command = transition.command.title if transition.command is not None else None
-        with self._write() as cur:
+        with self._file.write() as cur:
             cur.execute(
                 "INSERT INTO transitions(at, sequence, from_state, to_state, from_name, to_name, command, "
                 "unit_mode, source, reason, session_id) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
@@ -627,7 +448,7 @@ class Ledger:
                  transition.source, transition.reason, self.session_id),
             )
 
-    @_damage_is_ledger_error()
+    @damage_is_ledger_error()
     def transitions(self, limit: int | None = None) -> list[dict[str, Any]]:
         """Recorded machine transitions, oldest first (the last ``limit``)."""
         with self._lock:
@@ -639,7 +460,7 @@ class Ledger:
 
     # -- reading -------------------------------------------------------------
 
-    @_damage_is_ledger_error()
+    @damage_is_ledger_error()
     def item(self, item_id: str) -> ItemRecord:
         with self._lock:
             cur = self._db.cursor()
@@ -648,7 +469,7 @@ class Ledger:
             finally:
                 cur.close()
 
-    @_damage_is_ledger_error(ItemTransitionError)  # ids come from the table: "unknown" means a damaged index
+    @damage_is_ledger_error(ItemTransitionError)  # ids come from the table: "unknown" means a damaged index
     def items(self, states: Iterable[ItemState | str] | None = None, limit: int | None = None) -> list[ItemRecord]:
         """Items in arrival order (the last ``limit``), optionally of some states."""
         wanted = [ItemState(s).value for s in states] if states is not None else None
@@ -669,23 +490,23 @@ class Ledger:
     def items_as_dicts(self, limit: int | None = None) -> list[dict[str, Any]]:
         return [record.as_dict() for record in self.items(limit=limit)]
 
-    @_damage_is_ledger_error()
+    @damage_is_ledger_error()
     def steps(self, item_id: str) -> list[StepRecord]:
         with self._lock:
             rows = self._db.execute(
                 "SELECT * FROM steps WHERE item_id=? ORDER BY id", (item_id,)
             ).fetchall()
-        return [_step(row) for row in rows]
+        return [step_from_row(row) for row in rows]
 
-    @_damage_is_ledger_error()
+    @damage_is_ledger_error()
     def recognitions(self, item_id: str) -> list[Recognition]:
         with self._lock:
             rows = self._db.execute(
                 "SELECT * FROM recognitions WHERE item_id=? ORDER BY iteration", (item_id,)
             ).fetchall()
-        return [_recognition(row) for row in rows]
+        return [recognition_from_row(row) for row in rows]
 
-    @_damage_is_ledger_error()
+    @damage_is_ledger_error()
     def item_events(self, item_id: str) -> list[dict[str, Any]]:
         with self._lock:
             rows = self._db.execute("SELECT * FROM item_events WHERE item_id=? ORDER BY id", (item_id,)).fetchall()
@@ -693,37 +514,13 @@ class Ledger:
 
     # -- internals -----------------------------------------------------------
 
+
     def _stamp(self) -> str:
         return _iso(self._now())
 
-    @contextmanager
-    def _write(self) -> Iterator[sqlite3.Cursor]:
-        if self.readonly:
-            raise LedgerError(f"{self.path}: opened read-only")
-        with self._lock:
-            cur = self._db.cursor()
-            try:
-                cur.execute("BEGIN IMMEDIATE")
-                # The crash-test hook (tests/cellctl/daemon/test_ledger_crash.py); None in production.
-                point = _WRITE_HOOK.enter() if _WRITE_HOOK is not None else None
-                try:
-                    yield cur
-                except BaseException:
-                    cur.execute("ROLLBACK")
-                    raise
-                if point is not None:
-                    _WRITE_HOOK.reached(point, "before")
-                cur.execute("COMMIT")
-                if point is not None:
-                    _WRITE_HOOK.reached(point, "after")
-            except sqlite3.DatabaseError as err:
-                raise LedgerError(f"{self.path}: ledger write failed: {err}") from err
-            finally:
-                cur.close()
-
     def _stored_state(self, row: sqlite3.Row) -> ItemState:
         """The state column as an ItemState; a value no cellctl writes means a damaged
-        file that ``quick_check`` let through (found by tests/fuzz/test_ledger_file.py)."""
+        file that ``quick_check`` let through (it checks pages and indexes, not what a column holds)."""
         try:
             return ItemState(row["state"])
         except ValueError as err:
@@ -740,7 +537,7 @@ class Ledger:
         row = cur.execute(
             "SELECT * FROM steps WHERE item_id=? AND finished_at IS NULL ORDER BY id DESC LIMIT 1", (item_id,)
         ).fetchone()
-        return _step(row) if row is not None else None
+        return step_from_row(row) if row is not None else None
 
     def _close_open_step(self, cur: sqlite3.Cursor, item_id: str, outcome: str, now: str) -> str | None:
         open_step = self._open_step(cur, item_id)
@@ -787,198 +584,13 @@ class Ledger:
             box=row["box"], reject_reason=row["reject_reason"], attention_step=row["attention_step"],
             attention_reason=row["attention_reason"], attention_check=row["attention_check"],
             current_step=open_step.step if open_step else None,
-            pose=_recognition(pose_row) if pose_row is not None else None,
+            pose=recognition_from_row(pose_row) if pose_row is not None else None,
             box_set=row["box_set"],
         )
 
 
-# -- the crash-test hook of _write() ---------------------------------------------
-#
-# Only with CELLCTL_TEST_HOOKS=1 (read once, at the first read-write open):
-#   CELLCTL_LEDGER_KILL_AT="N:before" | "N:after"   SIGKILL this process at its N-th
-#       write (1-based, all ledgers of the process counted together): "before" =
-#       the statements ran, COMMIT not yet; "after" = right after COMMIT.
-#   CELLCTL_LEDGER_KILL_AT="METHOD[/STEP][#K]:before|after"   the same at the K-th
-#       (default 1st) write by that public method (and step), e.g.
-#       "begin_step/pick:before", "record_transition#3:after": stable when the
-#       number of earlier writes varies (recognition iterations, transitions).
-#   CELLCTL_LEDGER_TRACE=PATH   append one JSON line per write, before its
-#       statements: {"n", "method", "step", "item", "pid"}.
-# Method names are the public Ledger methods; "session_start" is the session
-# row of open() and "migrate" a schema migration.
-
-KILL_AT_ENV = "CELLCTL_LEDGER_KILL_AT"
-TRACE_ENV = "CELLCTL_LEDGER_TRACE"
-TEST_HOOKS_ENV = "CELLCTL_TEST_HOOKS"
-_PRIVATE_WRITERS = {"_prepare": "session_start", "_migrate": "migrate"}
-
-
-@dataclass(frozen=True)
-class WritePoint:
-    n: int
-    method: str
-    step: str | None
-    item: str | None
-
-
-class _WriteHook:
-    def __init__(self, kill_at: str | None, trace_path: str | None) -> None:
-        self.trace_path = trace_path
-        self.kill_n: int | None = None
-        self.kill_method: str | None = None
-        self.kill_step: str | None = None
-        self.kill_occurrence = 1
-        self.kill_when: str | None = None
-        self.count = 0
-        self._seen: dict[tuple[str, str | None], int] = {}
-        self._lock = threading.Lock()
-        if kill_at:
-            where, _, when = kill_at.strip().rpartition(":")
-            if when not in ("before", "after") or not where:
-                raise LedgerError(f"{KILL_AT_ENV}={kill_at!r}: expected N:before, N:after or METHOD[/STEP][#K]:before|after")
-            self.kill_when = when
-            if where.isdigit() and int(where) >= 1:
-                self.kill_n = int(where)
-            else:
-                name, _, occurrence = where.partition("#")
-                self.kill_method, _, step = name.partition("/")
-                self.kill_step = step or None
-                if not self.kill_method.isidentifier() or not (occurrence or "1").isdigit() or int(occurrence or 1) < 1:
-                    raise LedgerError(f"{KILL_AT_ENV}={kill_at!r}: expected N:before, N:after or METHOD[/STEP][#K]:before|after")
-                self.kill_occurrence = int(occurrence or 1)
-
-    def enter(self) -> tuple[WritePoint, bool]:
-        """Number this write (the caller holds the ledger's lock) and trace it."""
-        point = _calling_point()
-        with self._lock:
-            self.count += 1
-            point = WritePoint(self.count, point.method, point.step, point.item)
-            key = (point.method, point.step)
-            self._seen[key] = self._seen.get(key, 0) + 1
-            seen_method = sum(v for (m, _), v in self._seen.items() if m == point.method)
-        if self.kill_n is not None:
-            doomed = point.n == self.kill_n
-        elif self.kill_method is not None:
-            occurrence = self._seen[key] if self.kill_step is not None else seen_method
-            doomed = (point.method == self.kill_method and (self.kill_step is None or point.step == self.kill_step)
-                      and occurrence == self.kill_occurrence)
-        else:
-            doomed = False
-        if self.trace_path:
-            line = json.dumps({"n": point.n, "method": point.method, "step": point.step, "item": point.item,
-                               "pid": os.getpid()}) + "\n"
-            descriptor = os.open(self.trace_path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
-            try:
-                os.write(descriptor, line.encode())  # one write(2) per line: whole lines even on SIGKILL
-            finally:
-                os.close(descriptor)
-        return point, doomed
-
-    def reached(self, entered: tuple[WritePoint, bool], when: str) -> None:
-        if entered[1] and when == self.kill_when:
-            os.kill(os.getpid(), signal.SIGKILL)
-
-
-def _calling_point() -> WritePoint:
-    """The public Ledger method (and its step and item) that opened this write."""
-    frame = sys._getframe(2)  # enter() <- _write() <- contextlib's __enter__ <- ...
-    while frame is not None:
-        code = frame.f_code
-        if code.co_filename == __file__ and code.co_name not in ("_write", "enter", "_calling_point"):
-            method = _PRIVATE_WRITERS.get(code.co_name, code.co_name)
-            local = frame.f_locals
-            item = local.get("item_id")
-            step = local.get("step")
-            return WritePoint(0, method, step if isinstance(step, str) else None,
-                              item if isinstance(item, str) else None)
-        frame = frame.f_back
-    return WritePoint(0, "unknown", None, None)
-
-
-_WRITE_HOOK: _WriteHook | None = None
-_WRITE_HOOK_ENV: tuple[str | None, str | None] | None = None
-
-
-def _load_write_hook() -> None:
-    """Read the hook's environment (once per value: every open of the process shares the count)."""
-    global _WRITE_HOOK, _WRITE_HOOK_ENV
-    if os.environ.get(TEST_HOOKS_ENV) != "1":
-        _WRITE_HOOK, _WRITE_HOOK_ENV = None, None
-        return
-    wanted = (os.environ.get(KILL_AT_ENV) or None, os.environ.get(TRACE_ENV) or None)
-    if wanted == _WRITE_HOOK_ENV:
-        return
-    _WRITE_HOOK = _WriteHook(*wanted) if any(wanted) else None
-    _WRITE_HOOK_ENV = wanted
-
-
-def _step(row: sqlite3.Row) -> StepRecord:
-    return StepRecord(row["item_id"], row["step"], row["attempt"], row["started_at"], row["finished_at"],
-                      row["outcome"], row["detail"])
-
-
-def _recognition(row: sqlite3.Row) -> Recognition:
-    return Recognition(row["iteration"], row["x_mm"], row["y_mm"], row["z_mm"], row["theta_deg"],
-                       row["fitness"], bool(row["found"]), row["elapsed_ms"], row["recognized_at"])
 
 
 def _check_id(item_id: str) -> None:
     if not isinstance(item_id, str) or not item_id.strip() or len(item_id) > 128 or not item_id.isprintable():
         raise InputError(f"item id must be 1-128 printable characters, got {item_id!r}")
-
-
-def _statements(script: str) -> list[str]:
-    return [s.strip() for s in script.split(";") if s.strip()]
-
-
-def _check_header(path: Path) -> None:
-    try:
-        with open(path, "rb") as handle:
-            head = handle.read(len(_SQLITE_MAGIC))
-    except OSError as err:
-        raise LedgerError(f"{path}: cannot read: {err.strerror or err}") from err
-    if head and head != _SQLITE_MAGIC:
-        raise LedgerError(f"{path}: not an SQLite database (corrupt or foreign file); it was not modified")
-
-
-def _connect(path: Path, *, readonly: bool) -> sqlite3.Connection:
-    uri = f"{path.resolve().as_uri()}?mode={'ro' if readonly else 'rwc'}"
-    try:
-        connection = sqlite3.connect(uri, uri=True, isolation_level=None, check_same_thread=False, timeout=5.0)
-    except sqlite3.Error as err:
-        raise LedgerError(f"{path}: cannot open the ledger: {err}") from err
-    connection.row_factory = sqlite3.Row
-    return connection
-
-
-def _take_lock(path: Path) -> Any:
-    lock_path = path.with_name(path.name + ".lock")
-    try:
-        handle = open(lock_path, "a+")
-    except OSError as err:
-        raise LedgerError(f"{lock_path}: cannot create the lock file: {err.strerror or err}") from err
-    try:
-        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError as err:
-        handle.seek(0)
-        holder = handle.read().strip() or "another process"
-        handle.close()
-        raise LedgerError(f"{path}: ledger in use by {holder}") from err
-    handle.seek(0)
-    handle.truncate()
-    handle.write(f"pid {os.getpid()}\n")
-    handle.flush()
-    return handle
-
-
-def _release_lock(handle: Any) -> None:
-    if handle is not None:
-        try:
-            fcntl.flock(handle, fcntl.LOCK_UN)
-        finally:
-            handle.close()
-
-
-def dumps_items(records: Iterable[ItemRecord]) -> str:
-    """JSON Lines of ``records`` (the ``cellctl items --json`` format)."""
-    return "".join(json.dumps(r.as_dict(), separators=(",", ":")) + "\n" for r in records)
