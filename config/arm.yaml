@@ -1,8 +1,13 @@
 # PA-10-7C arm: the `arm:` section of the cell configuration (cellctl.kinematics.config.ArmConfig).
 # Standard (distal) Denavit-Hartenberg from Choreonoid's public PA10 model (MAGIKS agrees):
 #   T_{i-1,i} = Rz(theta_i + offset_i) Tz(d_i) Tx(a_i) Rx(alpha_i); mm and degrees here, radians in code.
-# Speed, acceleration and jerk limits are NOT published: conservative defaults, TO CONFIRM
-# with the arm's manual (docs/kinematics.md).
+# This file is the one place for the joints' ranges and speeds: ArmConfig without `joints`
+# reads them from here, and the cell config derives the servo link's `min_rad`, `max_rad` and
+# `max_velocity_rad_s` from its arm (or refuses a servo section that disagrees).
+# Speed, acceleration and jerk limits are NOT published: conservative values, TO CONFIRM
+# with the arm's manual (docs/kinematics.md): shoulder 1 rad/s, elbow 2 rad/s, wrist 2π rad/s;
+# acceleration and jerk such that a full-speed ramp takes 0.5 s and its jerk phase 0.2 s.
+# home_sequence: the joints that lift (S2, E1) home first, then S1/S3, then the wrist.
 joints:
   - {name: S1, d_mm: 315.0, alpha_deg: -90.0, min_deg: -177.0, max_deg: 177.0,
      speed_max_rad_s: 1.0, acceleration_max_rad_s2: 2.0, jerk_max_rad_s3: 10.0, home_sequence: 2}

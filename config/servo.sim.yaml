@@ -20,11 +20,7 @@ servo:
   reconnect_interval_s: 0.5
   quick_stop_option_code: 2    # 0x605A: quick stop ramp, then switch on disabled
   following_error_window_rad: 0.05
-  joints:                      # PA-10-7C ranges and speeds as in the arm config; 8192 counts/motor rev
-    - {name: S1, node: 1, counts_per_rev: 8192, gear_ratio: 160.0, min_rad: -3.089232776, max_rad: 3.089232776, max_velocity_rad_s: 1.000000000}
-    - {name: S2, node: 2, counts_per_rev: 8192, gear_ratio: 160.0, min_rad: -1.640609497, max_rad: 1.640609497, max_velocity_rad_s: 1.000000000}
-    - {name: S3, node: 3, counts_per_rev: 8192, gear_ratio: 100.0, min_rad: -3.036872898, max_rad: 3.036872898, max_velocity_rad_s: 1.000000000}
-    - {name: E1, node: 4, counts_per_rev: 8192, gear_ratio: 100.0, min_rad: -2.391101075, max_rad: 2.391101075, max_velocity_rad_s: 2.000000000}
-    - {name: E2, node: 5, counts_per_rev: 8192, gear_ratio: 80.0, min_rad: -4.450589593, max_rad: 4.450589593, max_velocity_rad_s: 2.000000000}
-    - {name: W1, node: 6, counts_per_rev: 8192, gear_ratio: 80.0, min_rad: -2.879793266, max_rad: 2.879793266, max_velocity_rad_s: 6.283185307}
-    - {name: W2, node: 7, counts_per_rev: 8192, gear_ratio: 80.0, min_rad: -4.450589593, max_rad: 4.450589593, max_velocity_rad_s: 6.283185307}
+  # joints: node-ids 1-7 (S1 ... W2), 8192 counts a motor revolution and the gear ratios of
+  # drivers/servo/config.py.  Their ranges and speeds are not repeated here: the cell config
+  # takes them from arm.yaml (cellctl/config/servo_joints.py), and refuses a `joints:` list
+  # here whose min_rad, max_rad or max_velocity_rad_s disagree with it.

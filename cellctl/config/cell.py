@@ -18,8 +18,9 @@ from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator,
 
 from cellctl.config.cameras import CamerasConfig, load_cameras
 from cellctl.config.loader import load_yaml, model_from_data
+from cellctl.config.servo_joints import check_servo_joints, servo_joints_from_arm
 from cellctl.errors import ConfigError
-from cellctl.kinematics.config import ArmConfig, load_arm_config
+from cellctl.kinematics.config import DEFAULT_ARM_FILE, ArmConfig, load_arm_config
 from drivers.camera.config import CamerasSection
 from drivers.conveyor.config import ConveyorConfig
 from drivers.io.config import IOConfig
@@ -129,6 +130,13 @@ class CellConfig(BaseModel):
             return self.arm
         return load_arm_config(self.resolve(self.arm_file) if self.arm_file else None)
 
+    @property
+    def arm_source(self) -> str:
+        """Where :meth:`arm_config` comes from, for error messages."""
+        if self.arm is not None:
+            return "the arm section"
+        return str(self.resolve(self.arm_file) if self.arm_file else DEFAULT_ARM_FILE)
+
     def camera_calibration(self) -> CamerasConfig:
         return load_cameras(self.resolve(self.cameras.calibration))
 
@@ -136,15 +144,22 @@ class CellConfig(BaseModel):
 def load_cell_config(path: str | Path, *, check_files: bool = True) -> CellConfig:
     """Load a cell file; relative paths inside it are relative to the file.
 
-    With ``check_files`` the files it names (cameras.yaml, arm file) are
-    loaded too, so that one call reports the first wrong key anywhere.
+    The arm is always loaded: the servo link's joint ranges and speeds are
+    derived from it when the servo section gives no ``joints``, and checked
+    against it when it does (:mod:`cellctl.config.servo_joints`).  With
+    ``check_files`` the other files it names (cameras.yaml) are loaded too, so
+    that one call reports the first wrong key anywhere.
     """
     path = Path(path)
     data = load_yaml(path)
     config = model_from_data(data, CellConfig, source=str(path))
     config._base_dir = path.resolve().parent
+    arm = config.arm_config()
+    if "joints" in config.servo.model_fields_set:
+        check_servo_joints(config.servo, arm, source=str(path), arm_source=config.arm_source)
+    else:
+        config.servo = servo_joints_from_arm(config.servo, arm, source=str(path), arm_source=config.arm_source)
     if check_files:
-        arm = config.arm_config()
         config.camera_calibration()
         _check_one_hand_frame(arm, config.cameras, source=str(path))
         if config.sim is not None:

@@ -1,12 +1,15 @@
 """The arm's configuration: the ``arm:`` section of the cell configuration.
 
 Lengths in millimetres and angles in degrees at this edge (YAML); the
-properties below hand out mm and radians to the code.  The defaults are the
-PA-10-7C of Choreonoid's public model (MAGIKS agrees), standard (distal)
-Denavit–Hartenberg, ``config/arm.yaml`` repeats them.
+properties below hand out mm and radians to the code.  The joints (DH table,
+ranges, speeds, homing) have one home, ``config/arm.yaml`` (the PA-10-7C of
+Choreonoid's public model, MAGIKS agrees; standard, distal Denavit–Hartenberg):
+:class:`ArmConfig` without ``joints`` reads them from there, and the servo
+link's ranges and speeds are derived from or checked against the cell's arm
+(:mod:`cellctl.config.servo_joints`).
 
 Speed, acceleration and jerk limits of the PA-10 are not published: the
-defaults are conservative values TO CONFIRM with the arm's manual
+file's values are conservative, TO CONFIRM with the arm's manual
 (docs/kinematics.md).
 
 >>> arm = ArmConfig()
@@ -23,14 +26,15 @@ cellctl.errors.ConfigError: arm.yaml: joints: the PA-10-7C has 7 joints, got 3
 
 from __future__ import annotations
 
-import math
+import functools
 from pathlib import Path
 from typing import Annotated
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from cellctl.config.loader import load_model
+from cellctl.config.loader import load_model, model_from_data
+from cellctl.errors import ConfigError
 
 JOINT_NAMES = ("S1", "S2", "S3", "E1", "E2", "W1", "W2")
 
@@ -77,25 +81,23 @@ class JointConfig(_Strict):
         return self
 
 
-def _pa10_joints() -> list[JointConfig]:
-    d = [315.0, 0.0, 450.0, 0.0, 500.0, 0.0, 80.0]
-    alpha = [-90.0, 90.0, -90.0, 90.0, -90.0, 90.0, 0.0]
-    limit = [177.0, 94.0, 174.0, 137.0, 255.0, 165.0, 255.0]
-    # Conservative defaults to confirm with the manual: shoulder 1 rad/s,
-    # elbow 2 rad/s, wrist 2π rad/s; acceleration and jerk chosen so that a
-    # full-speed ramp takes 0.5 s (shoulder) and the jerk phase 0.2 s.
-    speed = [1.0, 1.0, 1.0, 2.0, 2.0, 2 * math.pi, 2 * math.pi]
-    accel = [2.0, 2.0, 2.0, 4.0, 4.0, 4 * math.pi, 4 * math.pi]
-    jerk = [10.0, 10.0, 10.0, 20.0, 20.0, 20 * math.pi, 20 * math.pi]
-    sequence = [2, 1, 2, 1, 3, 3, 3]  # lift (S2, E1) first, then S1/S3, then the wrist
-    return [
-        JointConfig(
-            name=JOINT_NAMES[i], d_mm=d[i], alpha_deg=alpha[i], min_deg=-limit[i], max_deg=limit[i],
-            speed_max_rad_s=speed[i], acceleration_max_rad_s2=accel[i], jerk_max_rad_s3=jerk[i],
-            home_sequence=sequence[i],
-        )
-        for i in range(7)
-    ]
+DEFAULT_ARM_FILE = Path(__file__).resolve().parents[2] / "config" / "arm.yaml"
+
+
+@functools.cache
+def _built_in_joints() -> tuple[JointConfig, ...]:
+    """The joints of ``config/arm.yaml``: the one place for the PA-10's DH table,
+    joint ranges and speeds (the servo link's limits are derived from it too)."""
+    from cellctl.config.loader import load_yaml
+
+    source = str(DEFAULT_ARM_FILE)
+    if not DEFAULT_ARM_FILE.is_file():
+        raise ConfigError(f"{source}: the built-in arm file is not there (an install without the source tree?); "
+                          "give the cell config an arm_file")
+    data = load_yaml(DEFAULT_ARM_FILE)
+    if not isinstance(data, dict) or not isinstance(data.get("joints"), list):
+        raise ConfigError(f"{source}: joints: missing; the built-in joints are read from this file")
+    return tuple(model_from_data({"joints": data["joints"]}, ArmConfig, source=source).joints)
 
 
 class ToolTransform(_Strict):
@@ -168,7 +170,7 @@ class JogConfig(_Strict):
 
 
 class ArmConfig(_Strict):
-    joints: list[JointConfig] = Field(default_factory=_pa10_joints)
+    joints: list[JointConfig] = Field(default_factory=lambda: list(_built_in_joints()))
     tools: ToolsConfig = ToolsConfig()
     workspace: WorkspaceConfig = WorkspaceConfig()
     cartesian: CartesianLimits = CartesianLimits()
@@ -240,9 +242,6 @@ class ArmConfig(_Strict):
             return self.joint_names.index(name)
         except ValueError:
             raise ValueError(f"unknown joint {name!r}; joints are {', '.join(self.joint_names)}") from None
-
-
-DEFAULT_ARM_FILE = Path(__file__).resolve().parents[2] / "config" / "arm.yaml"
 
 
 def load_arm_config(path: str | Path | None = None) -> ArmConfig:
