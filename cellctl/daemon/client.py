@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import json
 import os
+import pwd
 import socket
+import struct
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +20,8 @@ from cellctl.errors import CellError, InputError, SupervisorError
 
 DEFAULT_SOCKET = "/run/cellctl/control.sock"
 SOCKET_ENV = "CELLCTL_SOCKET"
+#: The unit's ``User=``: a socket served by another uid (not root, not us) is not the daemon's.
+DAEMON_USER = "cellctl"
 
 
 class DaemonUnavailableError(CellError):
@@ -39,6 +43,26 @@ class CommandFailedError(SupervisorError):
 def socket_path(option: str | Path | None) -> Path:
     """``--socket`` if given, else ``$CELLCTL_SOCKET``, else the default."""
     return Path(option or os.environ.get(SOCKET_ENV) or DEFAULT_SOCKET)
+
+
+def stop_socket_path(control: str | Path) -> Path:
+    """The daemon's stop socket beside its control socket (stop requests only).
+
+    >>> str(stop_socket_path("/run/cellctl/control.sock"))
+    '/run/cellctl/control-stop.sock'
+    """
+    control = Path(control)
+    return control.with_name(f"{control.stem}-stop{control.suffix}")
+
+
+def trusted_daemon_uids() -> set[int]:
+    """uids that may serve the control API: root, the caller itself, the unit's user."""
+    uids = {0, os.geteuid()}
+    try:
+        uids.add(pwd.getpwnam(DAEMON_USER).pw_uid)
+    except KeyError:
+        pass
+    return uids
 
 
 class ControlClient:
@@ -68,6 +92,18 @@ class ControlClient:
         except OSError as err:
             sock.close()
             raise DaemonUnavailableError(f"cannot connect to {self.path}: {err.strerror or err}") from err
+        # The kernel's SO_PEERCRED names who listens: a socket another user swapped
+        # in must not receive a command (an E-stop sent there would stop nothing).
+        _, uid, _ = struct.unpack("3i", sock.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED,
+                                                        struct.calcsize("3i")))
+        if uid not in trusted_daemon_uids():
+            sock.close()
+            try:
+                owner = pwd.getpwuid(uid).pw_name
+            except KeyError:
+                owner = f"uid {uid}"
+            raise AccessDeniedError(f"{self.path} is served by {owner} (uid {uid}), not by the cellctl daemon "
+                                    f"(root or {DAEMON_USER}): nothing was sent")
         self._sock = sock
         self._reader = sock.makefile("rb")
 

@@ -1,34 +1,58 @@
-"""The control API: newline-delimited JSON over a Unix stream socket.
+"""The control API: newline-delimited JSON over Unix stream sockets.
 
-One thread accepts; each connection gets its own thread (a ``wait`` may block
-for its timeout without holding up other callers), bounded by
-``max_connections``.  For every connection the caller is identified from the
-kernel's peer credentials (:func:`cellctl.daemon.access.identify`); a caller in
-none of the cellctl groups gets one refusal line and the connection is closed.
-Every request line is then validated (:func:`~cellctl.daemon.protocol.parse_request`),
-checked against the caller's level, and executed on the :class:`Controller`.
-A bad line gets a reply with the reason; the connection and the daemon go on.
+Two sockets, both mode 0660 group ``cellctl-view``
+(:func:`cellctl.daemon.socketfile.bind_unix_socket`, which refuses a
+directory another user controls):
 
-Audit: every refused request, and every accepted request that changes or may
-change the machine (all but status, items, logs, io and wait), is recorded with
-its caller before the reply is sent.
+- the **control socket** (``control.sock``) takes every request;
+- the **stop socket** beside it (:func:`~cellctl.daemon.client.stop_socket_path`,
+  ``control-stop.sock``) takes only :data:`STOP_SOCKET_COMMANDS` -- stopping
+  has a path of its own that requests of any other kind cannot fill.
+
+One thread accepts on both; each admitted connection gets its own thread (a
+``wait`` may block for its timeout without holding up other callers).  The
+caller is identified at ``accept()`` from the kernel's peer credentials
+(:func:`cellctl.daemon.access.identify`), and admitted only within its limits,
+so that no user -- least of all one in the view group -- can take the slots
+another user needs:
+
+- at most :data:`CONNECTIONS_PER_USER` live connections per uid on the control
+  socket, by the caller's level (root: :data:`ROOT_CONNECTIONS`), and
+  :data:`STOP_CONNECTIONS_PER_USER` on the stop socket; in all at most
+  ``max_connections`` and :data:`MAX_STOP_CONNECTIONS`;
+- a connection that has sent no whole request line within
+  :data:`FIRST_REQUEST_TIMEOUT_S` is closed; one idle for :data:`IDLE_TIMEOUT_S`
+  (:data:`STOP_IDLE_TIMEOUT_S` on the stop socket) too.
+
+A caller in none of the cellctl groups gets one refusal line and the
+connection is closed.  Every request line is then validated
+(:func:`~cellctl.daemon.protocol.parse_request`), checked against the caller's
+level, and executed on the :class:`Controller`.  A bad line gets a reply with
+the reason; the connection and the daemon go on.
+
+Audit: every refused request (rate-limited per user, :mod:`cellctl.daemon.audit`),
+and every request that changes or may change the machine (all but status,
+items, logs, io and wait), is recorded with its caller -- the latter twice:
+``requested`` *before* it is executed and ``accepted`` (with its serial) or
+``refused`` after.  When that first record cannot be written, or the storage
+guard (:mod:`cellctl.daemon.storage`) has tripped, the command is refused
+(stopping excepted: it is executed and logged to the journal).
 """
 
 from __future__ import annotations
 
-import errno
-import grp
-import os
+import json
 import selectors
 import socket
-import stat
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from cellctl.daemon.access import GROUPS, Caller, Level, identify, required_level
-from cellctl.daemon.audit import AuditLog
+from cellctl.daemon.audit import AuditLog, AuditWriteError
+from cellctl.daemon.client import stop_socket_path
 from cellctl.daemon.controller import Controller
 from cellctl.daemon.protocol import (
     MAX_REQUEST_BYTES,
@@ -38,19 +62,44 @@ from cellctl.daemon.protocol import (
     reply_error,
     reply_ok,
 )
-from cellctl.errors import CellError, ConfigError, DriverError, MotionError, SupervisorError
+from cellctl.daemon.socketfile import bind_unix_socket
+from cellctl.errors import CONFIG_ERRORS, KNOWN_ERRORS, MOTION_ERRORS, REFUSAL_ERRORS, DriverError
 from cellctl.logs import get_logger
 
 log = get_logger("daemon.server")
 
 READ_ONLY = frozenset({"status", "items", "logs", "io", "wait"})
-# A connection with no request for this long is closed (frees its thread).
+#: Stopping: never refused for lack of resources or of a record.
+STOP_COMMANDS = frozenset({"estop", "stop", "abort", "jog_stop"})
+STOP_SOCKET_COMMANDS = STOP_COMMANDS | {"wait"}
+MAX_CONNECTIONS = 64
+MAX_STOP_CONNECTIONS = 32
+#: Live control-socket connections one uid may hold, by its level.
+CONNECTIONS_PER_USER = {Level.NONE: 1, Level.VIEW: 4, Level.OPERATOR: 8, Level.MAINT: 8}
+ROOT_CONNECTIONS = 16
+STOP_CONNECTIONS_PER_USER = 2
+#: A connection with no whole request line this long after connect() is closed.
+FIRST_REQUEST_TIMEOUT_S = 5.0
+#: A connection with no request for this long is closed (frees its thread).
 IDLE_TIMEOUT_S = 600.0
+STOP_IDLE_TIMEOUT_S = 10.0
+LISTEN_BACKLOG = 128
 POLL_S = 0.2
 
 
+@dataclass(frozen=True)
+class _Kind:
+    """One listening socket and its rules."""
+
+    name: str
+    allowed: frozenset[str] | None  # None: every command
+    per_user: int | None  # None: by level (CONNECTIONS_PER_USER)
+    limit: int
+    idle_s: float
+
+
 class ControlServer:
-    """Serve ``controller`` on the Unix socket at ``path``."""
+    """Serve ``controller`` on the Unix sockets at ``path`` and beside it."""
 
     def __init__(
         self,
@@ -58,30 +107,44 @@ class ControlServer:
         controller: Controller,
         audit: AuditLog,
         *,
-        max_connections: int = 16,
+        max_connections: int = MAX_CONNECTIONS,
         groups: dict[Level, str] | None = None,
         metrics: Any = None,
+        storage: Any = None,
     ) -> None:
         self.path = Path(path)
+        self.stop_path = stop_socket_path(self.path)
         self.controller = controller
         self.audit = audit
         self.max_connections = max_connections
         self.groups = groups or GROUPS
         self.metrics = metrics
+        #: :class:`cellctl.daemon.storage.StorageGuard` (``problem()``, ``status()``, ``attention()``), or None.
+        self.storage = storage
+        self._control = _Kind("control", None, None, max_connections, IDLE_TIMEOUT_S)
+        self._stopkind = _Kind("stop", STOP_SOCKET_COMMANDS, STOP_CONNECTIONS_PER_USER, MAX_STOP_CONNECTIONS,
+                               STOP_IDLE_TIMEOUT_S)
         self._stop = threading.Event()
-        self._listener: socket.socket | None = None
+        self._listeners: dict[socket.socket, tuple[_Kind, Path]] = {}
         self._accept_thread: threading.Thread | None = None
-        self._connections: dict[threading.Thread, socket.socket] = {}
+        self._connections: dict[socket.socket, tuple[threading.Thread, _Kind, int]] = {}
         self._lock = threading.Lock()
 
     # -- lifecycle -----------------------------------------------------------
 
     def start(self) -> None:
-        self._listener = _bind(self.path, self.groups[Level.VIEW])
-        self._listener.listen(16)
+        view_group = self.groups[Level.VIEW]
+        control = bind_unix_socket(self.path, view_group, backlog=LISTEN_BACKLOG)
+        try:
+            stop = bind_unix_socket(self.stop_path, view_group, backlog=LISTEN_BACKLOG)
+        except BaseException:
+            control.close()
+            self.path.unlink(missing_ok=True)
+            raise
+        self._listeners = {control: (self._control, self.path), stop: (self._stopkind, self.stop_path)}
         self._accept_thread = threading.Thread(target=self._accept_loop, name="cellctl-api-accept", daemon=True)
         self._accept_thread.start()
-        log.info("control API listening", socket=str(self.path))
+        log.info("control API listening", socket=str(self.path), stop_socket=str(self.stop_path))
 
     def close(self) -> None:
         self._stop.set()
@@ -89,19 +152,19 @@ class ControlServer:
             self._accept_thread.join(timeout=5)
         with self._lock:
             connections = dict(self._connections)
-        for thread, conn in connections.items():
+        for conn, (thread, _, _) in connections.items():
             try:
                 conn.shutdown(socket.SHUT_RDWR)
             except OSError:
                 pass
             thread.join(timeout=5)
-        if self._listener is not None:
-            self._listener.close()
-            self._listener = None
+        for listener, (_, path) in self._listeners.items():
+            listener.close()
             try:
-                self.path.unlink()
+                path.unlink()
             except FileNotFoundError:
                 pass
+        self._listeners = {}
 
     def __enter__(self) -> "ControlServer":
         self.start()
@@ -113,89 +176,135 @@ class ControlServer:
     # -- connections -----------------------------------------------------------
 
     def _accept_loop(self) -> None:
-        assert self._listener is not None
         with selectors.DefaultSelector() as selector:
-            selector.register(self._listener, selectors.EVENT_READ)
+            for listener in self._listeners:
+                selector.register(listener, selectors.EVENT_READ)
             while not self._stop.is_set():
-                if not selector.select(POLL_S):
-                    continue
+                ready = selector.select(POLL_S)
+                for key, _ in ready:
+                    self._accept(key.fileobj)  # type: ignore[arg-type]
                 try:
-                    conn, _ = self._listener.accept()
-                except OSError:
-                    continue
-                with self._lock:
-                    self._connections = {t: c for t, c in self._connections.items() if t.is_alive()}
-                    busy = len(self._connections) >= self.max_connections
-                if busy:
-                    _send(conn, reply_error("unavailable", f"too many connections (limit {self.max_connections})"))
-                    conn.close()
-                    continue
-                thread = threading.Thread(target=self._serve, args=(conn,), name="cellctl-api-conn", daemon=True)
-                with self._lock:
-                    self._connections[thread] = conn
-                thread.start()
+                    self.audit.flush_due()
+                except AuditWriteError:
+                    pass  # reported to the storage guard by the audit log
+    
+    def _accept(self, listener: socket.socket) -> None:
+        kind, path = self._listeners[listener]
+        try:
+            conn, _ = listener.accept()
+        except OSError:
+            return
+        conn.settimeout(1.0)  # a refusal line to a peer that does not read must not hold up accept()
+        try:
+            caller = identify(conn, self.groups)
+        except OSError as err:
+            log.error("cannot read peer credentials", error=str(err))
+            conn.close()
+            return
+        if not caller.may(Level.VIEW):
+            reason = (f"access denied: {caller.user} (uid {caller.uid}) is in none of the groups "
+                      f"{', '.join(self.groups.values())}")
+            self._audit_refusal({"connect": str(path)}, caller, "denied", reason)
+            log.warning("connection refused", user=caller.user, uid=caller.uid, pid=caller.pid)
+            _send(conn, reply_error("denied", reason))
+            conn.close()
+            return
+        busy = self._admit(conn, kind, caller)
+        if busy:
+            self._audit_refusal({"connect": str(path)}, caller, "unavailable", busy)
+            _send(conn, reply_error("unavailable", busy))
+            conn.close()
+            return
+        thread = threading.Thread(target=self._serve, args=(conn, caller, kind), name=f"cellctl-api-{kind.name}",
+                                  daemon=True)
+        with self._lock:
+            self._connections[conn] = (thread, kind, caller.uid)
+        thread.start()
 
-    def _serve(self, conn: socket.socket) -> None:
+    def _admit(self, conn: socket.socket, kind: _Kind, caller: Caller) -> str:
+        """"" when ``caller`` may have one more connection of ``kind``, else why not."""
+        if kind.per_user is not None:
+            per_user = kind.per_user
+        else:
+            per_user = ROOT_CONNECTIONS if caller.is_root else CONNECTIONS_PER_USER[caller.level]
+        with self._lock:
+            live = [(k, uid) for _, k, uid in self._connections.values() if k is kind]
+            mine = sum(1 for _, uid in live if uid == caller.uid)
+            if mine >= per_user:
+                where = "" if kind is self._control else f" on the stop socket {self.stop_path}"
+                return (f"too many connections from {caller.user}{where} "
+                        f"(limit {per_user} for {'root' if caller.is_root else caller.level.name.lower()})")
+            if len(live) >= kind.limit:
+                return f"too many connections (limit {kind.limit}{' on the stop socket' if kind is self._stopkind else ''})"
+        return ""
+
+    def _serve(self, conn: socket.socket, caller: Caller, kind: _Kind) -> None:
         try:
             with conn:
-                try:
-                    caller = identify(conn, self.groups)
-                except OSError as err:
-                    log.error("cannot read peer credentials", error=str(err))
-                    return
-                if not caller.may(Level.VIEW):
-                    reason = (f"access denied: {caller.user} (uid {caller.uid}) is in none of the groups "
-                              f"{', '.join(self.groups.values())}")
-                    self.audit.record(command={"connect": str(self.path)}, outcome="refused", reason=reason,
-                                      uid=caller.uid, user=caller.user, pid=caller.pid)
-                    log.warning("connection refused", user=caller.user, uid=caller.uid, pid=caller.pid)
-                    _send(conn, reply_error("denied", reason))
-                    return
                 conn.settimeout(POLL_S)
-                self._read_lines(conn, caller)
+                self._read_lines(conn, caller, kind)
         except Exception as err:  # one connection must never take the daemon down
             log.error("connection handler failed", error=repr(err))
+        finally:
+            with self._lock:
+                self._connections.pop(conn, None)
 
-    def _read_lines(self, conn: socket.socket, caller: Caller) -> None:
+    def _read_lines(self, conn: socket.socket, caller: Caller, kind: _Kind) -> None:
         buffer = bytearray()
-        skipping = False  # inside an oversized line, dropping bytes until its newline
-        last_activity = time.monotonic()
+        oversized = 0  # bytes of an oversized line so far (0: not inside one)
+        oversized_head = b""
+        last_request = time.monotonic()
+        answered = False
         while not self._stop.is_set():
             try:
                 chunk = conn.recv(65536)
             except socket.timeout:
-                if time.monotonic() - last_activity > IDLE_TIMEOUT_S:
+                quiet = time.monotonic() - last_request
+                if quiet > (kind.idle_s if answered else min(FIRST_REQUEST_TIMEOUT_S, kind.idle_s)):
+                    self._note_oversized(caller, oversized_head, oversized)
                     return
                 continue
             except OSError:
-                return
+                chunk = b""
             if not chunk:
+                self._note_oversized(caller, oversized_head, oversized)
                 return
-            last_activity = time.monotonic()
             buffer += chunk
             while True:
                 newline = buffer.find(b"\n")
                 if newline < 0:
-                    if len(buffer) > MAX_REQUEST_BYTES:
-                        if not skipping:
-                            self._refuse(conn, caller, bytes(buffer[:200]), "too_large",
-                                         f"request too large: over {MAX_REQUEST_BYTES} bytes without a newline")
-                            skipping = True
+                    if oversized:
+                        oversized += len(buffer)
                         buffer.clear()
+                    elif len(buffer) > MAX_REQUEST_BYTES:
+                        # Refused now; audited at the line's end, with its true size.
+                        oversized, oversized_head = len(buffer), bytes(buffer[:200])
+                        buffer.clear()
+                        _send(conn, self._reply_refusal(None, "too_large",
+                                                        f"request too large: over {MAX_REQUEST_BYTES} bytes without a newline"))
                     break
                 line = bytes(buffer[:newline])
                 del buffer[: newline + 1]
-                if skipping:
-                    skipping = False
+                if oversized:
+                    self._note_oversized(caller, oversized_head, oversized + newline)
+                    oversized, oversized_head = 0, b""
                     continue
                 if line.strip():
-                    if not _send(conn, self.handle_line(line, caller)):
+                    last_request, answered = time.monotonic(), True
+                    if not _send(conn, self.handle_line(line, caller, allowed=kind.allowed)):
                         return
+                    last_request = time.monotonic()
+
+    def _note_oversized(self, caller: Caller, head: bytes, size: int) -> None:
+        if size:
+            self._audit_refusal(head, caller, "too_large", f"request too large: {size} bytes without a newline "
+                                                            f"(over {MAX_REQUEST_BYTES})", size=size)
 
     # -- requests ----------------------------------------------------------------
 
-    def handle_line(self, line: bytes, caller: Caller) -> dict[str, Any]:
-        """One request line from ``caller`` → its reply (never raises)."""
+    def handle_line(self, line: bytes, caller: Caller, *, allowed: frozenset[str] | None = None) -> dict[str, Any]:
+        """One request line from ``caller`` → its reply (never raises).
+        ``allowed``: the commands this socket takes (None: all)."""
         try:
             request = parse_request(line)
         except RequestError as err:
@@ -203,25 +312,53 @@ class ControlServer:
             return self._refusal(line, caller, code, str(err))
         needed = required_level(request)
         command = request.model_dump()
+        if allowed is not None and request.cmd not in allowed:
+            return self._refusal(command, caller, "invalid",
+                                 f"the stop socket {self.stop_path} takes only {', '.join(sorted(allowed))}; "
+                                 f"{request.cmd} goes to {self.path}")
         if not caller.may(needed):
             reason = (f"permission denied: {request.cmd} needs group {self.groups[needed]}; "
                       f"{caller.user} has {caller.level.name.lower()} rights")
             return self._refusal(command, caller, "denied", reason)
+        changes = request.cmd not in READ_ONLY
+        stopping = request.cmd in STOP_COMMANDS
+        if changes:
+            problem = self.storage.problem() if self.storage is not None else ""
+            if problem and not stopping:
+                return self._refusal(command, caller, "refused", _unrecorded(problem))
+            try:
+                self.audit.record(command=command, outcome="requested", uid=caller.uid, user=caller.user,
+                                  pid=caller.pid)
+            except AuditWriteError as err:
+                if not stopping:
+                    return self._reply_refusal(command, "refused", _unrecorded(str(err)))
+                # Stopping is never refused: the journal carries the record.
+                log.error("stop command executed without its audit record", cmd=request.cmd, user=caller.user,
+                          uid=caller.uid, pid=caller.pid, error=str(err))
         try:
             result = self._execute(request)
-        except (SupervisorError, MotionError, ConfigError) as err:
+        except (*REFUSAL_ERRORS, *MOTION_ERRORS, *CONFIG_ERRORS) as err:
             serial = getattr(err, "serial", None)
             return self._refusal(command, caller, "refused", str(err), serial=serial)
-        except CellError as err:
+        except KNOWN_ERRORS as err:
             if isinstance(err, DriverError) and self.metrics is not None:
                 self.metrics.driver_error(err)
             return self._refusal(command, caller, "error", str(err))
         except Exception as err:
             log.error("request failed", cmd=request.cmd, error=repr(err))
             return self._refusal(command, caller, "internal", f"internal error: {type(err).__name__}: {err}")
-        if request.cmd not in READ_ONLY:
-            self.audit.record(command=command, outcome="accepted", serial=result.get("serial"),
-                              uid=caller.uid, user=caller.user, pid=caller.pid)
+        if request.cmd == "status" and self.storage is not None:
+            status = result["status"]
+            status["storage"] = self.storage.status()
+            status["attention"] = [*self.storage.attention(), *status.get("attention", [])]
+        if changes:
+            try:
+                self.audit.record(command=command, outcome="accepted", serial=result.get("serial"),
+                                  uid=caller.uid, user=caller.user, pid=caller.pid)
+            except AuditWriteError as err:
+                # Executed, and its "requested" record is written; the guard has stopped the cell.
+                result["audit"] = f"accepted record not written: {err}"
+                log.error("command accepted without its audit record", cmd=request.cmd, error=str(err))
             log.info("command accepted", cmd=request.cmd, serial=result.get("serial"), user=caller.user)
         if self.metrics is not None:
             self.metrics.request(request.cmd, "accepted")
@@ -265,20 +402,31 @@ class ControlServer:
         return {"serial": serial, "accepted": True}
 
     def _refusal(self, command: Any, caller: Caller, code: str, reason: str, serial: int | None = None) -> dict:
-        self.audit.record(command=command, outcome="refused", code=code, reason=reason, serial=serial,
-                          uid=caller.uid, user=caller.user, pid=caller.pid)
-        log.warning("request refused", code=code, reason=reason, user=caller.user)
+        self._audit_refusal(command, caller, code, reason, serial=serial)
+        return self._reply_refusal(command, code, reason, serial=serial, user=caller.user)
+
+    def _audit_refusal(self, command: Any, caller: Caller, code: str, reason: str, *, serial: int | None = None,
+                       size: int | None = None) -> None:
+        try:
+            self.audit.record(command=command, outcome="refused", code=code, reason=reason, serial=serial,
+                              uid=caller.uid, user=caller.user, pid=caller.pid, size=size)
+        except AuditWriteError as err:  # the storage guard has it; the refusal stands
+            log.error("refusal not in the audit log", error=str(err))
+
+    def _reply_refusal(self, command: Any, code: str, reason: str, *, serial: int | None = None,
+                       user: str = "") -> dict:
+        log.warning("request refused", code=code, reason=reason, user=user)
         if self.metrics is not None:
             self.metrics.request(command.get("cmd", "?") if isinstance(command, dict) else "?", code)
         return reply_error(code, reason, **({"serial": serial} if serial else {}))
 
-    def _refuse(self, conn: socket.socket, caller: Caller, raw: bytes, code: str, reason: str) -> None:
-        _send(conn, self._refusal(raw, caller, code, reason))
+
+def _unrecorded(problem: str) -> str:
+    return (f"{problem}: commands that change the cell are refused until its records can be written again "
+            "(stop, abort and E-stop still work)")
 
 
 def _send(conn: socket.socket, reply: dict[str, Any]) -> bool:
-    import json
-
     data = (json.dumps(reply, separators=(",", ":"), allow_nan=False, default=str) + "\n").encode()
     try:
         conn.settimeout(5.0)
@@ -287,49 +435,3 @@ def _send(conn: socket.socket, reply: dict[str, Any]) -> bool:
     except OSError:
         return False
     return True
-
-
-def _bind(path: Path, view_group: str) -> socket.socket:
-    """Bind the socket file 0660, group ``view_group`` where it exists.
-
-    The umask is set around bind() so the file never exists with looser
-    rights; a stale file from a crashed daemon is replaced, a live one is not.
-    """
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise ConfigError(f"control socket {path}: cannot create its directory: {err.strerror}") from err
-    if path.exists() or path.is_symlink():
-        if not stat.S_ISSOCK(path.lstat().st_mode):
-            raise ConfigError(f"control socket {path}: exists and is not a socket")
-        probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        try:
-            probe.connect(str(path))
-        except OSError:
-            path.unlink()  # stale: nobody listens
-        else:
-            raise ConfigError(f"control socket {path}: another daemon is already listening there")
-        finally:
-            probe.close()
-    listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM | socket.SOCK_CLOEXEC)
-    old_umask = os.umask(0o117)
-    try:
-        listener.bind(str(path))
-    except OSError as err:
-        listener.close()
-        if err.errno == errno.EADDRINUSE:
-            raise ConfigError(f"control socket {path}: address in use") from err
-        raise ConfigError(f"control socket {path}: cannot bind: {err.strerror}") from err
-    finally:
-        os.umask(old_umask)
-    try:
-        gid = grp.getgrnam(view_group).gr_gid
-    except KeyError:
-        gid = None
-    try:
-        if gid is not None:
-            os.chown(path, -1, gid)
-        os.chmod(path, 0o660)
-    except OSError as err:
-        log.warning("cannot set the control socket's group", socket=str(path), error=str(err))
-    return listener
