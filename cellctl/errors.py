@@ -1,27 +1,62 @@
-"""The one exception tree of cellctl.
+"""The exception tree of cellctl, built on the drivers' own tree.
 
-Every error the controller raises on purpose derives from :class:`CellError`,
-so the CLI and the daemon can turn any of them into a one-line message and an
-exit code instead of a traceback::
+Every error the controller raises on purpose derives from :class:`CellError`;
+the device drivers stand alone and raise their own :class:`~drivers.errors.DriverError`
+tree (drawn in :mod:`drivers.errors`, re-exported here so ``from cellctl.errors
+import DriverTimeoutError`` keeps working)::
 
-    CellError
+    CellError                       (cellctl)
     ├── ConfigError                 bad YAML, a wrong key, an impossible value
     ├── InputError                  a bad image, model file or CLI argument
-    ├── DriverError                 anything a device driver reports
-    │   ├── DriverTimeoutError      the device did not answer within timeout_s
-    │   ├── NotConnectedError       no link to the device (closed, unplugged, refused)
-    │   ├── DeviceFaultError        the device answered with a fault or exception code
-    │   └── ProtocolError           bytes on the wire that do not parse
     ├── MotionError                 kinematics, trajectory or workspace refusal
     │   └── SafetyRangeError        a target or path outside the safe volume
     └── SupervisorError             a command refused by the state machine
 
+    DriverError                     (drivers.errors: timeouts, links, faults, refusals, unconfirmed stops)
+
+A place that must catch "anything that went wrong on purpose" catches
+:data:`KNOWN_ERRORS`; a place that catches one kind catches its pair, so a
+driver's error of that kind is caught as well:
+
+    ==================  ==========================================================
+    tuple               members
+    ==================  ==========================================================
+    KNOWN_ERRORS        CellError, DriverError
+    CONFIG_ERRORS       ConfigError, DriverConfigError
+    INPUT_ERRORS        InputError, InvalidArgumentError
+    MOTION_ERRORS       MotionError, MotionAbortedError
+    REFUSAL_ERRORS      SupervisorError, CommandRefusedError
+    ==================  ==========================================================
+
 Library exceptions (pymodbus, python-can, canopen, OpenCV, pydantic) are
 translated at the boundary with ``raise ... from err`` so the cause stays in
-the chain for the logs while the operator sees a specific message.
+the chain for the logs while the operator sees a specific message.  The CLI
+maps both trees to its exit codes (:func:`cellctl.cli.common.exit_code`).
 """
 
 from __future__ import annotations
+
+from drivers.errors import (
+    CommandRefusedError,
+    DeviceFaultError,
+    DriverConfigError,
+    DriverError,
+    DriverTimeoutError,
+    InvalidArgumentError,
+    MotionAbortedError,
+    NotConnectedError,
+    ProtocolError,
+    SetpointRangeError,
+    StopNotConfirmedError,
+)
+
+__all__ = [
+    "CONFIG_ERRORS", "INPUT_ERRORS", "KNOWN_ERRORS", "MOTION_ERRORS", "REFUSAL_ERRORS",
+    "CellError", "ConfigError", "InputError", "MotionError", "SafetyRangeError", "SupervisorError",
+    "CommandRefusedError", "DeviceFaultError", "DriverConfigError", "DriverError", "DriverTimeoutError",
+    "InvalidArgumentError", "MotionAbortedError", "NotConnectedError", "ProtocolError", "SetpointRangeError",
+    "StopNotConfirmedError",
+]
 
 
 class CellError(Exception):
@@ -42,30 +77,6 @@ class InputError(CellError):
     exit_code = 2
 
 
-class DriverError(CellError):
-    """A device driver failed; ``device`` names the device when known."""
-
-    def __init__(self, message: str, *, device: str | None = None) -> None:
-        self.device = device
-        super().__init__(f"{device}: {message}" if device else message)
-
-
-class DriverTimeoutError(DriverError):
-    """The device did not answer within its timeout."""
-
-
-class NotConnectedError(DriverError):
-    """The link to the device is down (never opened, closed, or lost)."""
-
-
-class DeviceFaultError(DriverError):
-    """The device reported a fault (Modbus exception, CiA 402 fault, ...)."""
-
-
-class ProtocolError(DriverError):
-    """Bytes from the device do not parse as the protocol says."""
-
-
 class MotionError(CellError):
     """A motion was refused or failed (IK, trajectory, following error)."""
 
@@ -77,3 +88,10 @@ class SafetyRangeError(MotionError):
 
 class SupervisorError(CellError):
     """A supervisor command is not valid now; the message says why."""
+
+
+KNOWN_ERRORS: tuple[type[Exception], ...] = (CellError, DriverError)
+CONFIG_ERRORS: tuple[type[Exception], ...] = (ConfigError, DriverConfigError)
+INPUT_ERRORS: tuple[type[Exception], ...] = (InputError, InvalidArgumentError)
+MOTION_ERRORS: tuple[type[Exception], ...] = (MotionError, MotionAbortedError)
+REFUSAL_ERRORS: tuple[type[Exception], ...] = (SupervisorError, CommandRefusedError)

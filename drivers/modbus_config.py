@@ -1,10 +1,10 @@
 """The link part of every Modbus device section (conveyor, I/O coupler).
 
->>> from cellctl.config.loader import model_from_data
->>> model_from_data({"backend": "modbus-rtu", "url": "tcp://127.0.0.1:502"}, ModbusLinkConfig, source="devices.yaml")
+>>> from drivers.validation import validate_config
+>>> validate_config({"backend": "modbus-rtu", "url": "tcp://127.0.0.1:502"}, ModbusLinkConfig, source="devices.yaml")
 Traceback (most recent call last):
 ...
-cellctl.errors.ConfigError: devices.yaml: (top level): backend modbus-rtu needs an rtu:// url, got 'tcp://127.0.0.1:502'
+drivers.errors.DriverConfigError: devices.yaml: (top level): backend modbus-rtu needs an rtu:// url, got 'tcp://127.0.0.1:502'
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from cellctl.errors import ConfigError
+from drivers.errors import DriverConfigError
 from drivers.modbus_transport import parse_url
 
 
@@ -33,7 +33,7 @@ class ModbusLinkConfig(BaseModel):
     def _url(cls, value: str) -> str:
         try:
             parse_url(value, key="url")
-        except ConfigError as err:  # re-raised as ValueError so the loader names the file and key
+        except DriverConfigError as err:  # re-raised as ValueError so the loader names the file and key
             raise ValueError(str(err).removeprefix("url: ")) from None
         return value
 

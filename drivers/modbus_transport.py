@@ -16,11 +16,11 @@ the automatic reconnect when the device comes back.
 
 Library exceptions become the DriverError tree:
 
-* no TCP connection / serial port → :class:`~cellctl.errors.NotConnectedError`
-* no answer within the timeout → :class:`~cellctl.errors.DriverTimeoutError`
+* no TCP connection / serial port → :class:`~drivers.errors.NotConnectedError`
+* no answer within the timeout → :class:`~drivers.errors.DriverTimeoutError`
 * bytes arrived but never formed a valid frame (bad CRC, bad MBAP header) →
-  :class:`~cellctl.errors.ProtocolError`
-* an exception response → :class:`~cellctl.errors.DeviceFaultError` naming the
+  :class:`~drivers.errors.ProtocolError`
+* an exception response → :class:`~drivers.errors.DeviceFaultError` naming the
   Modbus exception code (``MODBUS_EXCEPTIONS``)
 
 URLs (parsed by :func:`parse_url`)::
@@ -38,14 +38,14 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from urllib.parse import parse_qs, urlsplit
 
-from cellctl.errors import (
-    ConfigError,
+from drivers.errors import (
+    DriverConfigError,
     DeviceFaultError,
     DriverTimeoutError,
     NotConnectedError,
     ProtocolError,
 )
-from cellctl.logs import get_logger
+from drivers.logs import get_logger
 
 # Modbus Application Protocol v1.1b3, section 7 (exception codes).
 MODBUS_EXCEPTIONS: dict[int, str] = {
@@ -83,7 +83,7 @@ class Endpoint:
 
 
 def parse_url(url: str, *, key: str = "url") -> Endpoint:
-    """Parse a device URL; a bad one is a ConfigError naming ``key``.
+    """Parse a device URL; a bad one is a DriverConfigError naming ``key``.
 
     >>> parse_url("tcp://127.0.0.1:5020")
     Endpoint(scheme='tcp', host='127.0.0.1', port=5020, serial_port='', baudrate=19200, parity='N', bytesize=8, stopbits=1)
@@ -95,32 +95,32 @@ def parse_url(url: str, *, key: str = "url") -> Endpoint:
     >>> parse_url("udp://x:1", key="conveyor.url")
     Traceback (most recent call last):
     ...
-    cellctl.errors.ConfigError: conveyor.url: unsupported scheme 'udp' in 'udp://x:1'; use tcp://host:port or rtu:///dev/ttyX?baudrate=...
+    drivers.errors.DriverConfigError: conveyor.url: unsupported scheme 'udp' in 'udp://x:1'; use tcp://host:port or rtu:///dev/ttyX?baudrate=...
     >>> parse_url("rtu:///dev/ttyS0?parity=X")
     Traceback (most recent call last):
     ...
-    cellctl.errors.ConfigError: url: parity must be one of E, N, O (got 'X')
+    drivers.errors.DriverConfigError: url: parity must be one of E, N, O (got 'X')
     """
     try:
         parts = urlsplit(url)
         port = parts.port
     except ValueError as err:
-        raise ConfigError(f"{key}: not a valid URL {url!r}: {err}") from err
+        raise DriverConfigError(f"{key}: not a valid URL {url!r}: {err}") from err
     if parts.scheme == "tcp":
         if not parts.hostname:
-            raise ConfigError(f"{key}: no host in {url!r}; expected tcp://host:port")
+            raise DriverConfigError(f"{key}: no host in {url!r}; expected tcp://host:port")
         return Endpoint("tcp", host=parts.hostname, port=port or 502)
     if parts.scheme == "rtu":
         path = parts.path
         if not path:
-            raise ConfigError(f"{key}: no serial port in {url!r}; expected rtu:///dev/ttyX")
+            raise DriverConfigError(f"{key}: no serial port in {url!r}; expected rtu:///dev/ttyX")
         query = {k: v[-1] for k, v in parse_qs(parts.query).items()}
         unknown = set(query) - {"baudrate", "parity", "bytesize", "stopbits"}
         if unknown:
-            raise ConfigError(f"{key}: unknown serial option(s) {', '.join(sorted(unknown))} in {url!r}")
+            raise DriverConfigError(f"{key}: unknown serial option(s) {', '.join(sorted(unknown))} in {url!r}")
         parity = query.get("parity", "N").upper()
         if parity not in _PARITIES:
-            raise ConfigError(f"{key}: parity must be one of {', '.join(sorted(_PARITIES))} (got {parity!r})")
+            raise DriverConfigError(f"{key}: parity must be one of {', '.join(sorted(_PARITIES))} (got {parity!r})")
         numbers = {}
         for name, default, allowed in (
             ("baudrate", 19200, None),
@@ -131,12 +131,12 @@ def parse_url(url: str, *, key: str = "url") -> Endpoint:
             try:
                 value = int(text)
             except ValueError:
-                raise ConfigError(f"{key}: {name} must be an integer (got {text!r})") from None
+                raise DriverConfigError(f"{key}: {name} must be an integer (got {text!r})") from None
             if value <= 0 or (allowed and value not in allowed):
-                raise ConfigError(f"{key}: {name} {value} is not possible")
+                raise DriverConfigError(f"{key}: {name} {value} is not possible")
             numbers[name] = value
         return Endpoint("rtu", serial_port=path, parity=parity, **numbers)
-    raise ConfigError(
+    raise DriverConfigError(
         f"{key}: unsupported scheme {parts.scheme!r} in {url!r}; "
         "use tcp://host:port or rtu:///dev/ttyX?baudrate=..."
     )
@@ -181,7 +181,7 @@ class ModbusTransport:
         self._closed = False
         self.last_traffic_s = 0.0  # monotonic time of the last good answer
         self.links_opened = 0  # counts new links: a device may need its parameters again
-        self._log = get_logger("modbus", device=name, url=str(self.endpoint))
+        self._log = get_logger(__name__, device=name, url=str(self.endpoint))
 
     # -- link management ---------------------------------------------------
     def _trace_packet(self, sending: bool, data: bytes) -> bytes:
@@ -201,7 +201,7 @@ class ModbusTransport:
             from pymodbus.client import ModbusSerialClient, ModbusTcpClient
             from pymodbus.framer import FramerType
         except ModuleNotFoundError as err:  # the [modbus] extra is missing
-            raise ConfigError(f"{self.name}: needs the Python package 'pymodbus': pip install 'cellctl[modbus]'") from err
+            raise DriverConfigError(f"{self.name}: needs the Python package 'pymodbus': pip install 'cellctl[modbus]'") from err
         ep = self.endpoint
         if ep.scheme == "tcp":
             client = ModbusTcpClient(

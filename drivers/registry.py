@@ -10,7 +10,7 @@ imports :mod:`sim_backends` (checked by the import-linter contract).
 >>> resolve("conveyor", "warp-drive")
 Traceback (most recent call last):
 ...
-cellctl.errors.ConfigError: conveyor.backend: unknown backend 'warp-drive'; allowed: modbus-rtu, modbus-tcp, sim
+drivers.errors.DriverConfigError: conveyor.backend: unknown backend 'warp-drive'; allowed: modbus-rtu, modbus-tcp, sim
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-from cellctl.errors import ConfigError
+from drivers.errors import DriverConfigError
 
 # device kind -> backend name -> "module:Class".  The "sim" entries are the
 # backends that --sim selects.
@@ -59,11 +59,11 @@ def resolve(kind: str, backend: str) -> type[Any]:
     try:
         table = BACKENDS[kind]
     except KeyError:
-        raise ConfigError(f"unknown device kind {kind!r}; allowed: {', '.join(sorted(BACKENDS))}") from None
+        raise DriverConfigError(f"unknown device kind {kind!r}; allowed: {', '.join(sorted(BACKENDS))}") from None
     try:
         target = table[backend]
     except KeyError:
-        raise ConfigError(
+        raise DriverConfigError(
             f"{kind}.backend: unknown backend {backend!r}; allowed: {', '.join(sorted(table))}"
         ) from None
     return load_object(target)
@@ -78,11 +78,11 @@ def load_object(target: str) -> Any:
         missing = (err.name or "").split(".")[0]
         extra = EXTRAS.get(missing)
         if extra:
-            raise ConfigError(
+            raise DriverConfigError(
                 f"{target} needs the Python package {missing!r}: pip install 'cellctl[{extra}]'"
             ) from err
         raise
     try:
         return getattr(module, attr)
     except AttributeError as err:
-        raise ConfigError(f"{target}: module has no attribute {attr!r}") from err
+        raise DriverConfigError(f"{target}: module has no attribute {attr!r}") from err

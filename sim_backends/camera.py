@@ -23,7 +23,7 @@ from urllib.parse import urlparse
 import cv2
 import numpy as np
 
-from cellctl.errors import DeviceFaultError, DriverError, DriverTimeoutError, NotConnectedError, ProtocolError
+from drivers.errors import DeviceFaultError, DriverError, DriverTimeoutError, NotConnectedError, ProtocolError
 from cellctl.vision.io import MAX_IMAGE_PIXELS, announced_size, png_chunk_overrun
 from drivers.camera.base import Camera, Frame, RawFrame
 

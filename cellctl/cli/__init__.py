@@ -2,8 +2,9 @@
 
 Each command group lives in its own module with a ``register(app)`` function,
 listed in :data:`COMMAND_MODULES`.  :func:`main` turns every
-:class:`~cellctl.errors.CellError` into one line on stderr and its exit code,
-never a traceback.
+:class:`~cellctl.errors.CellError` and every :class:`~drivers.errors.DriverError`
+into one line on stderr and its exit code (the table in
+:mod:`cellctl.cli.common`), never a traceback.
 """
 
 from __future__ import annotations
@@ -13,7 +14,8 @@ import sys
 
 import typer
 
-from cellctl.errors import CellError
+from cellctl.cli.common import exit_code
+from cellctl.errors import KNOWN_ERRORS
 
 app = typer.Typer(
     name="cellctl",
@@ -33,6 +35,7 @@ COMMAND_MODULES: list[str] = [
     "cellctl.cli.kin",
     "cellctl.cli.sim",
     "cellctl.cli.vision",
+    "cellctl.cli.calibrate",
     "cellctl.cli.demo",
 ]
 
@@ -44,9 +47,9 @@ def main(argv: list[str] | None = None) -> None:
     """Entry point of the ``cellctl`` script."""
     try:
         app(args=argv, prog_name="cellctl")
-    except CellError as err:
+    except KNOWN_ERRORS as err:
         print(f"cellctl: error: {err}", file=sys.stderr)
-        sys.exit(err.exit_code)
+        sys.exit(exit_code(err))
     except KeyboardInterrupt:
         print("cellctl: interrupted", file=sys.stderr)
         sys.exit(130)

@@ -10,9 +10,35 @@ from typing import Any
 import typer
 from rich.console import Console
 
+from cellctl.errors import KNOWN_ERRORS, CellError, DriverConfigError, InvalidArgumentError
+
 # Human output goes to stderr when --json is given, so stdout stays parseable.
 console = Console(highlight=False)
 err_console = Console(stderr=True, highlight=False)
+
+
+# The exit codes of both error trees (``cellctl.errors`` and ``drivers.errors``):
+#   0  done
+#   1  refused or not completed: a supervisor refusal, a motion or driver failure
+#   2  bad input: configuration, an argument, a file (ConfigError, InputError,
+#      DriverConfigError, InvalidArgumentError)
+#   3  no daemon on the socket; 4 access denied (cellctl.daemon.client)
+# A CellError carries its code (``exit_code``); a driver error is mapped here.
+DRIVER_EXIT_CODES: dict[type[Exception], int] = {DriverConfigError: 2, InvalidArgumentError: 2}
+
+
+def exit_code(err: BaseException) -> int:
+    """The exit code of an error from either tree (1 for any other driver error).
+
+    >>> from cellctl.errors import ConfigError, DriverTimeoutError
+    >>> exit_code(ConfigError("x")), exit_code(InvalidArgumentError("x")), exit_code(DriverTimeoutError("x"))
+    (2, 2, 1)
+    """
+    if isinstance(err, CellError):
+        return err.exit_code
+    if isinstance(err, KNOWN_ERRORS):
+        return next((code for cls, code in DRIVER_EXIT_CODES.items() if isinstance(err, cls)), 1)
+    return 1
 
 
 def parse_floats(text: str, count: int | None, name: str) -> list[float]:

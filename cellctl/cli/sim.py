@@ -14,7 +14,7 @@ from pathlib import Path
 
 import typer
 
-from cellctl.errors import ConfigError
+from cellctl.errors import CONFIG_ERRORS, ConfigError
 from drivers.registry import load_object
 
 SERVE_TARGET = "sim_backends.serve:serve"
@@ -145,7 +145,7 @@ def soak(
         raise typer.BadParameter(f"--speed: must be in (0, 20], got {speed}")
     try:
         load_object(SOAK_PROFILE)(faults)
-    except ConfigError as err:
+    except CONFIG_ERRORS as err:
         raise typer.BadParameter(str(err)) from None
     if not config.is_file():
         raise ConfigError(f"{config}: file not found")

@@ -19,7 +19,7 @@ from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator,
 from cellctl.config.cameras import CamerasConfig, load_cameras
 from cellctl.config.loader import load_yaml, model_from_data
 from cellctl.config.servo_joints import check_servo_joints, servo_joints_from_arm
-from cellctl.errors import ConfigError
+from cellctl.errors import CONFIG_ERRORS, ConfigError
 from cellctl.kinematics.config import DEFAULT_ARM_FILE, ArmConfig, load_arm_config
 from drivers.camera.config import CamerasSection
 from drivers.conveyor.config import ConveyorConfig
@@ -183,7 +183,7 @@ def _check_sim_section(section: dict[str, Any], *, source: str) -> None:
 
     try:
         model = load_object("sim_backends.config:SimSection")
-    except (ConfigError, ModuleNotFoundError):
+    except (*CONFIG_ERRORS, ModuleNotFoundError):
         return  # a production install without the simulated devices: nothing to check
     try:
         model_from_data(section, model, source=source)

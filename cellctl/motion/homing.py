@@ -18,7 +18,7 @@ from __future__ import annotations
 import threading
 from dataclasses import dataclass, field
 
-from cellctl.errors import CellError, MotionError, SupervisorError
+from cellctl.errors import KNOWN_ERRORS, MotionError, SupervisorError
 from cellctl.kinematics.config import ArmConfig
 from cellctl.logs import get_logger
 
@@ -127,7 +127,7 @@ class HomingSequencer:
                 self._finish("aborted", f"cancelled by abort after {', '.join(self.status.done) or 'no joint'}")
             else:
                 self._finish("done", "")
-        except CellError as err:
+        except KNOWN_ERRORS as err:
             self._finish("aborted" if self._abort.is_set() else "failed", str(err))
 
     def _home_joint(self, name: str, errors: dict[str, str]) -> None:
@@ -140,7 +140,7 @@ class HomingSequencer:
             else:
                 self.link.home(name, method=joint.home_method, speed_rad_s=joint.home_speed_rad_s,
                                timeout_s=joint.home_timeout_s)
-        except (CellError, ValueError) as err:
+        except (*KNOWN_ERRORS, ValueError) as err:
             errors[name] = str(err)
 
     def _finish(self, state: str, error: str) -> None:

@@ -47,7 +47,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
-from cellctl.errors import CellError, ConfigError, DriverTimeoutError, SafetyRangeError, SupervisorError
+from cellctl.errors import KNOWN_ERRORS, CellError, ConfigError, DriverTimeoutError, SafetyRangeError, SupervisorError
 from cellctl.ledger import ItemRecord, ItemState, Ledger
 from cellctl.logs import get_logger
 from cellctl.supervisor.packml import Command, PackMLMachine, State
@@ -450,7 +450,7 @@ class _StepGuard:
             self.ledger.end_step(self.item_id, self.step, ok=False, detail=str(error))
             return
         if error is not None:
-            reason = f"{self.step} failed: {error}" if isinstance(error, CellError) else \
+            reason = f"{self.step} failed: {error}" if isinstance(error, KNOWN_ERRORS) else \
                 f"{self.step} failed: {type(error).__name__}: {error}"
             try:
                 self.ledger.mark_attention(self.item_id, reason, step=self.step)
@@ -512,7 +512,7 @@ class CycleWorker:
                 self.run_once()
             except CycleInterrupted as err:
                 log.info("cycle_interrupted", reason=str(err))
-            except CellError as err:
+            except KNOWN_ERRORS as err:
                 self._fail(str(err))
             except Exception as err:  # a bug: still never leave the cell running blind
                 self._fail(f"{type(err).__name__}: {err}")

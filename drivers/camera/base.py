@@ -6,11 +6,11 @@ fill three small hooks; :class:`Camera` owns everything else:
 
 - **timeouts** — every hook call runs on the camera's own worker thread and the
   caller waits at most ``timeout_s`` (a hung V4L2 read or a silent server
-  gives :class:`~cellctl.errors.DriverTimeoutError`, never a blocked caller);
-- **reconnection** — a hook that raises :class:`~cellctl.errors.NotConnectedError`
+  gives :class:`~drivers.errors.DriverTimeoutError`, never a blocked caller);
+- **reconnection** — a hook that raises :class:`~drivers.errors.NotConnectedError`
   marks the link down; the next ``grab()`` re-opens it;
 - **image checks** — the image must be 8-bit BGR ``(H, W, 3)`` of the
-  configured size (else :class:`~cellctl.errors.ProtocolError`);
+  configured size (else :class:`~drivers.errors.ProtocolError`);
 - **black and frozen frames** — see below;
 - **logging** of every open, close, failure and bad frame.
 
@@ -31,7 +31,7 @@ server's per-camera counter, the capture's frame index) and the flags
 
 With ``bad_frame="raise"`` (the default) ``grab()`` raises
 :class:`BlackFrameError` or :class:`FrozenFrameError` — both
-:class:`FrameFaultError`, a :class:`~cellctl.errors.DeviceFaultError` — and
+:class:`FrameFaultError`, a :class:`~drivers.errors.DeviceFaultError` — and
 the supervisor treats them like any camera fault (retry, then hold).  With
 ``bad_frame="flag"`` the frame is returned with its flags set, for tools that
 want to look at it.
@@ -58,8 +58,8 @@ from typing import Any, Callable, Literal, TypeVar
 
 import numpy as np
 
-from cellctl.errors import DeviceFaultError, DriverError, DriverTimeoutError, NotConnectedError, ProtocolError
-from cellctl.logs import get_logger
+from drivers.errors import DeviceFaultError, DriverError, DriverTimeoutError, NotConnectedError, ProtocolError
+from drivers.logs import get_logger
 
 T = TypeVar("T")
 
@@ -214,7 +214,7 @@ class Camera(ABC):
     Subclasses implement :meth:`_open`, :meth:`_retrieve` and :meth:`_close`
     (and optionally :meth:`_trigger` to latch an exposure before retrieving
     it, which :class:`StereoPair` uses to minimise the skew of a pair).
-    Hooks raise the :mod:`cellctl.errors` driver errors; anything else they
+    Hooks raise the :mod:`drivers.errors` driver errors; anything else they
     raise is reported as a DriverError with the cause chained.
     """
 
@@ -243,7 +243,7 @@ class Camera(ABC):
         self.bad_frame = bad_frame
         self.black_mean_max = black_mean_max
         self.black_peak_max = black_peak_max
-        self.log = get_logger("camera", camera=name, backend=type(self).__name__)
+        self.log = get_logger(__name__, camera=name, backend=type(self).__name__)
         self._lock = threading.RLock()
         self._worker: _Worker | None = None
         self._connected = False

@@ -19,11 +19,11 @@ prints the frame server's URL and the tools that start the cell fill it in.
 >>> section = CamerasSection.model_validate({"devices": {"left": {"backend": "opencv", "source": "0"}}})
 >>> section.devices["left"].timeout_s, float(section.T_flange_hand_array[2, 3])
 (2.0, 100.0)
->>> from cellctl.config.loader import model_from_data
->>> model_from_data({"devices": {"top": {"backend": "sim", "source": "auto"}}}, CamerasSection, source="cell.yaml")
+>>> from drivers.validation import validate_config
+>>> validate_config({"devices": {"top": {"backend": "sim", "source": "auto"}}}, CamerasSection, source="cell.yaml")
 Traceback (most recent call last):
 ...
-cellctl.errors.ConfigError: cell.yaml: devices: unknown camera 'top'; allowed: left, model, right
+drivers.errors.DriverConfigError: cell.yaml: devices: unknown camera 'top'; allowed: left, model, right
 """
 
 from __future__ import annotations

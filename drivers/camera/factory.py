@@ -8,8 +8,9 @@ simulated camera.  Every backend class takes ``(name, source, **options)``.
 
 from __future__ import annotations
 
-from cellctl.config.cameras import CamerasConfig
-from cellctl.errors import ConfigError
+from collections.abc import Mapping, Sequence
+
+from drivers.errors import DriverConfigError
 from drivers.camera.base import Camera, StereoPair
 from drivers.camera.config import CameraDeviceConfig, CamerasSection
 from drivers.registry import resolve
@@ -25,7 +26,7 @@ def make_camera(
     """A (not yet opened) camera; ``source`` overrides ``device.source`` (e.g. 'auto')."""
     source = source if source is not None else device.source
     if source == "auto":
-        raise ConfigError(f"cameras.devices.{name}.source: 'auto' needs the frame server URL of `cellctl sim serve`")
+        raise DriverConfigError(f"cameras.devices.{name}.source: 'auto' needs the frame server URL of `cellctl sim serve`")
     cls = resolve("camera", device.backend)
     options = dict(
         timeout_s=device.timeout_s,
@@ -41,17 +42,20 @@ def make_camera(
 
 
 def make_cameras(
-    section: CamerasSection, calibration: CamerasConfig, *, source: str | None = None
+    section: CamerasSection, image_sizes: Mapping[str, Sequence[int]], *, source: str | None = None
 ) -> tuple[Camera | None, StereoPair | None]:
-    """``(model camera, hand StereoPair)`` from the section; None where not configured."""
-    sizes = {"model": calibration.model.image_size, "left": calibration.left.image_size, "right": calibration.right.image_size}
+    """``(model camera, hand StereoPair)`` from the section; None where not configured.
+
+    ``image_sizes`` maps a camera name to its calibrated (width, height); a
+    camera without an entry is not size-checked."""
     built = {
-        name: make_camera(name, device, image_size=sizes[name], source=source if device.backend == "sim" else None)
+        name: make_camera(name, device, image_size=image_sizes.get(name),
+                          source=source if device.backend == "sim" else None)
         for name, device in section.devices.items()
     }
     pair = None
     if "left" in built and "right" in built:
         pair = StereoPair(built["left"], built["right"], max_skew_s=section.pair_max_skew_s)
     elif "left" in built or "right" in built:
-        raise ConfigError("cameras.devices: the hand cameras come as a pair; configure both left and right")
+        raise DriverConfigError("cameras.devices: the hand cameras come as a pair; configure both left and right")
     return built.get("model"), pair

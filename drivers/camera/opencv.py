@@ -29,7 +29,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from cellctl.errors import NotConnectedError, ProtocolError
+from drivers.errors import NotConnectedError, ProtocolError
 from drivers.camera.base import Camera, RawFrame
 
 STILL_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".pgm", ".ppm"}

@@ -37,8 +37,8 @@ import time
 from abc import ABC, abstractmethod
 from typing import Literal
 
-from cellctl.errors import DeviceFaultError, DriverError, DriverTimeoutError, InputError, MotionError
-from cellctl.logs import get_logger
+from drivers.errors import DeviceFaultError, DriverError, DriverTimeoutError, InvalidArgumentError, MotionAbortedError
+from drivers.logs import get_logger
 from drivers.conveyor.codec import (
     ConveyorFault,
     ConveyorStatus,
@@ -66,7 +66,7 @@ class ConveyorDriver(ABC):
         self.name = name
         self.photo_eye_names: tuple[str, ...] = tuple(config.register_map.photo_eyes)
         self._speed_mm_s = 0.0
-        self._log = get_logger("conveyor", device=name)
+        self._log = get_logger(__name__, device=name)
         self.keepalive_failures = 0
         self.last_keepalive_error: DriverError | None = None
         self._belt_commanded = False  # a run command was sent and no stop since: keep the drive's watchdog fed
@@ -202,15 +202,15 @@ class ConveyorDriver(ABC):
     def _check_speed(self, speed_mm_s: float) -> int:
         limit = self.config.max_speed_mm_s
         if not (isinstance(speed_mm_s, (int, float)) and math.isfinite(speed_mm_s)):
-            raise InputError(f"{self.name}: speed_mm_s must be a finite number, got {speed_mm_s!r}")
+            raise InvalidArgumentError(f"{self.name}: speed_mm_s must be a finite number, got {speed_mm_s!r}")
         if not 0 <= speed_mm_s <= limit:
-            raise InputError(f"{self.name}: speed_mm_s={speed_mm_s:g} outside 0..{limit:g} mm/s")
+            raise InvalidArgumentError(f"{self.name}: speed_mm_s={speed_mm_s:g} outside 0..{limit:g} mm/s")
         return round(speed_mm_s)
 
     @staticmethod
     def _check_timeout(timeout_s: float) -> float:
         if not (isinstance(timeout_s, (int, float)) and timeout_s > 0 and math.isfinite(timeout_s)):
-            raise InputError(f"timeout_s must be a positive number of seconds, got {timeout_s!r}")
+            raise InvalidArgumentError(f"timeout_s must be a positive number of seconds, got {timeout_s!r}")
         return float(timeout_s)
 
     def _ready_to_run(self, deadline: float | None) -> ConveyorStatus:
@@ -319,12 +319,12 @@ class ConveyorDriver(ABC):
         distance v²/(2a) at the configured acceleration; returns the distance
         actually travelled (mm, from the encoder).  On timeout the belt is
         stopped and DriverTimeoutError raised; a :meth:`stop` from another
-        thread ends the wait at once with MotionError.
+        thread ends the wait at once with MotionAbortedError.
         """
         if not (isinstance(distance_mm, (int, float)) and math.isfinite(distance_mm)) or distance_mm == 0:
-            raise InputError(f"{self.name}: distance_mm must be a non-zero finite number, got {distance_mm!r}")
+            raise InvalidArgumentError(f"{self.name}: distance_mm must be a non-zero finite number, got {distance_mm!r}")
         if self._check_speed(speed_mm_s) <= 0:
-            raise InputError(f"{self.name}: speed_mm_s must be > 0 for an index move, got {speed_mm_s!r}")
+            raise InvalidArgumentError(f"{self.name}: speed_mm_s must be > 0 for an index move, got {speed_mm_s!r}")
         timeout_s = self._check_timeout(timeout_s)
         deadline = time.monotonic() + timeout_s
         reverse = distance_mm < 0
@@ -346,7 +346,7 @@ class ConveyorDriver(ABC):
                 if not self._belt_commanded:
                     # stop() from another thread (an interlock's Abort, an operator's
                     # Stop): the index will not finish; say so now, not at timeout_s.
-                    raise MotionError(f"{self.name}: index of {distance_mm:g} mm interrupted by a stop command "
+                    raise MotionAbortedError(f"{self.name}: index of {distance_mm:g} mm interrupted by a stop command "
                                       f"(travelled {travelled:.1f} mm)")
                 speed = abs(status.speed_mm_s)
                 braking = speed * speed / (2 * acceleration)
@@ -382,7 +382,7 @@ class ConveyorDriver(ABC):
 
     def _check_eye(self, name: str) -> None:
         if name not in self.photo_eye_names:
-            raise InputError(f"{self.name}: unknown photo-eye {name!r}; known: {', '.join(self.photo_eye_names)}")
+            raise InvalidArgumentError(f"{self.name}: unknown photo-eye {name!r}; known: {', '.join(self.photo_eye_names)}")
 
     def _counts_edges(self) -> bool:
         return self.config.register_map.edge_counts is not None
@@ -410,7 +410,7 @@ class ConveyorDriver(ABC):
         """
         self._check_eye(name)
         if edge not in ("rising", "falling"):
-            raise InputError(f"{self.name}: edge must be 'rising' or 'falling', got {edge!r}")
+            raise InvalidArgumentError(f"{self.name}: edge must be 'rising' or 'falling', got {edge!r}")
         timeout_s = self._check_timeout(timeout_s)
         deadline = time.monotonic() + timeout_s
         late = f"no {edge} edge of photo-eye {name!r} within {timeout_s:g} s"
@@ -454,7 +454,7 @@ class ConveyorDriver(ABC):
         """
         self._check_eye(name)
         if self._check_speed(speed_mm_s) <= 0:
-            raise InputError(f"{self.name}: speed_mm_s must be > 0 to run to a photo-eye, got {speed_mm_s!r}")
+            raise InvalidArgumentError(f"{self.name}: speed_mm_s must be > 0 to run to a photo-eye, got {speed_mm_s!r}")
         timeout_s = self._check_timeout(timeout_s)
         deadline = time.monotonic() + timeout_s
         late = f"no item at photo-eye {name!r} within {timeout_s:g} s"

@@ -27,7 +27,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from cellctl.errors import ProtocolError
+from drivers.errors import ProtocolError
 
 UINT32_SPAN = 1 << 32
 

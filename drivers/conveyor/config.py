@@ -5,15 +5,15 @@ address and bit can be changed to fit a real VFD or PLC.
 
 >>> ConveyorConfig().register_map.photo_eyes["pick_station"]
 2
->>> from cellctl.config.loader import model_from_data
->>> model_from_data({"timeout_s": -1}, ConveyorConfig, source="devices.yaml")
+>>> from drivers.validation import validate_config
+>>> validate_config({"timeout_s": -1}, ConveyorConfig, source="devices.yaml")
 Traceback (most recent call last):
 ...
-cellctl.errors.ConfigError: devices.yaml: timeout_s: Input should be greater than 0 (got -1)
->>> model_from_data({"comm_timeout_s": 0.2, "keepalive_period_s": 0.1}, ConveyorConfig, source="devices.yaml")
+drivers.errors.DriverConfigError: devices.yaml: timeout_s: Input should be greater than 0 (got -1)
+>>> validate_config({"comm_timeout_s": 0.2, "keepalive_period_s": 0.1}, ConveyorConfig, source="devices.yaml")
 Traceback (most recent call last):
 ...
-cellctl.errors.ConfigError: devices.yaml: (top level): keepalive_period_s (0.1) must be at most a third of comm_timeout_s (0.2), or the drive's communication watchdog stops the belt between keep-alives
+drivers.errors.DriverConfigError: devices.yaml: (top level): keepalive_period_s (0.1) must be at most a third of comm_timeout_s (0.2), or the drive's communication watchdog stops the belt between keep-alives
 """
 
 from __future__ import annotations

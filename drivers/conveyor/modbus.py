@@ -5,7 +5,7 @@
 >>> c.status()
 Traceback (most recent call last):
 ...
-cellctl.errors.NotConnectedError: conveyor: read input registers 0..4: cannot connect to rtu:///dev/null-no-such-port (device off, unplugged or refusing)
+drivers.errors.NotConnectedError: conveyor: read input registers 0..4: cannot connect to rtu:///dev/null-no-such-port (device off, unplugged or refusing)
 >>> c.close()
 """
 
@@ -14,7 +14,7 @@ from __future__ import annotations
 import threading
 import time
 
-from cellctl.errors import DriverError
+from drivers.errors import DriverError
 from drivers.conveyor import codec
 from drivers.conveyor.base import ConveyorDriver
 from drivers.conveyor.config import ConveyorConfig

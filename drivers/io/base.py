@@ -25,8 +25,8 @@ import time
 from abc import ABC, abstractmethod
 from collections.abc import Iterable, Mapping
 
-from cellctl.errors import DriverError, DriverTimeoutError, InputError
-from cellctl.logs import get_logger
+from drivers.errors import DriverError, DriverTimeoutError, InvalidArgumentError
+from drivers.logs import get_logger
 from drivers.io import codec
 from drivers.io.codec import IOInputs
 from drivers.io.config import PAD_COUNT, IOConfig
@@ -42,7 +42,7 @@ class DigitalIO(ABC):
         self.input_names: tuple[str, ...] = tuple(config.inputs)
         self._input_first, self._input_count = codec.block(config.inputs)
         self._output_first, self._output_count = codec.block(config.outputs)
-        self._log = get_logger("io", device=name)
+        self._log = get_logger(__name__, device=name)
         self.keepalive_failures = 0
         self.last_keepalive_error: DriverError | None = None
         self._stop = threading.Event()
@@ -105,16 +105,16 @@ class DigitalIO(ABC):
         try:
             return self.config.outputs[name]
         except KeyError:
-            raise InputError(f"{self.name}: unknown output {name!r}; known: {', '.join(self.output_names)}") from None
+            raise InvalidArgumentError(f"{self.name}: unknown output {name!r}; known: {', '.join(self.output_names)}") from None
 
     @staticmethod
     def _pads(pads: Iterable[int]) -> list[int]:
         pads = list(pads)
         for pad in pads:
             if isinstance(pad, bool) or not isinstance(pad, int) or not 1 <= pad <= PAD_COUNT:
-                raise InputError(f"pad numbers are 1..{PAD_COUNT}, got {pad!r}")
+                raise InvalidArgumentError(f"pad numbers are 1..{PAD_COUNT}, got {pad!r}")
         if not pads:
-            raise InputError("no pad given")
+            raise InvalidArgumentError("no pad given")
         return sorted(set(pads))
 
     # ---- the interface ---------------------------------------------------------
@@ -151,13 +151,13 @@ class DigitalIO(ABC):
         """
         keep = set(keep)
         for name in keep:
-            self._output_address(name)  # unknown names are an InputError
+            self._output_address(name)  # unknown names are an InvalidArgumentError
         self.set_outputs({name: self.config.safe_value(name) for name in self.output_names if name not in keep})
 
     def wait_inputs(self, predicate, timeout_s: float, what: str) -> IOInputs:
         """Poll the inputs until ``predicate(inputs)``; DriverTimeoutError naming ``what``."""
         if not (isinstance(timeout_s, (int, float)) and timeout_s > 0 and math.isfinite(timeout_s)):
-            raise InputError(f"timeout_s must be a positive number of seconds, got {timeout_s!r}")
+            raise InvalidArgumentError(f"timeout_s must be a positive number of seconds, got {timeout_s!r}")
         deadline = time.monotonic() + timeout_s
         message = f"{what} not seen within {timeout_s:g} s"
         while True:

@@ -17,7 +17,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
-from cellctl.errors import ProtocolError
+from drivers.errors import ProtocolError
 
 PAD_COUNT = 4
 

@@ -4,11 +4,11 @@ Defaults are the map of ``docs/protocols.md`` ("I/O coupler (Modbus)").
 
 >>> IOConfig().outputs["compressor"], IOConfig().inputs["estop_healthy"]
 (4, 5)
->>> from cellctl.config.loader import model_from_data
->>> model_from_data({"keepalive_period_s": 1.0, "watchdog_s": 0.5}, IOConfig, source="devices.yaml")
+>>> from drivers.validation import validate_config
+>>> validate_config({"keepalive_period_s": 1.0, "watchdog_s": 0.5}, IOConfig, source="devices.yaml")
 Traceback (most recent call last):
 ...
-cellctl.errors.ConfigError: devices.yaml: (top level): keepalive_period_s (1.0) must be shorter than watchdog_s (0.5), or the coupler drops its outputs between keep-alives
+drivers.errors.DriverConfigError: devices.yaml: (top level): keepalive_period_s (1.0) must be shorter than watchdog_s (0.5), or the coupler drops its outputs between keep-alives
 """
 
 from __future__ import annotations

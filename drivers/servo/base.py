@@ -26,8 +26,8 @@ Stream contract
     setpoint, or raises ``StopIteration`` to end the stream (the link holds).
     It must return within a fraction of the period and must not call the
     link's blocking methods.  Every setpoint is checked: finite, inside
-    ``[min_rad, max_rad]`` (else :class:`SafetyRangeError`) and not faster
-    than ``max_velocity_rad_s`` (else :class:`MotionError`).  A failed check,
+    ``[min_rad, max_rad]`` (else :class:`SetpointRangeError`) and not faster
+    than ``max_velocity_rad_s`` (else :class:`MotionAbortedError`).  A failed check,
     an exception from the source, or a joint leaving OPERATION_ENABLED stops
     the stream; the link holds position and :attr:`stream_error` says why.
     A stream needs every joint enabled, in CSP mode and not homing.
@@ -51,7 +51,7 @@ States
 Errors
     NotConnectedError (link or one joint's heartbeat down), DriverTimeoutError
     (no answer within ``timeout_s``), DeviceFaultError (drive fault: names the
-    joint and 0x603F), ProtocolError (garbage on the wire), SupervisorError
+    joint and 0x603F), ProtocolError (garbage on the wire), CommandRefusedError
     (a command not valid now, e.g. streaming while a joint is disabled).
 
 Backends fill the hooks ``_open``, ``_close``, ``_transmit``, ``_service``,
@@ -70,16 +70,16 @@ from typing import Callable, Iterable, Protocol
 
 import numpy as np
 
-from cellctl.errors import (
+from drivers.errors import (
     DeviceFaultError,
     DriverError,
     DriverTimeoutError,
-    MotionError,
+    MotionAbortedError,
     NotConnectedError,
-    SafetyRangeError,
-    SupervisorError,
+    SetpointRangeError,
+    CommandRefusedError,
 )
-from cellctl.logs import get_logger
+from drivers.logs import get_logger
 from drivers.servo import cia402
 from drivers.servo.cia402 import PowerState
 from drivers.servo.config import ServoConfig
@@ -126,7 +126,7 @@ class ServoLink(ABC):
         self.clock = clock or _ScaledClock(self.config.clock_speed)
         self.joint_names = [joint.name for joint in self.config.joints]
         self.device = f"servo[{self.config.url()}]"
-        self.log = get_logger("servo", url=self.config.url())
+        self.log = get_logger(__name__, url=self.config.url())
         n = len(self.joint_names)
         self._scales = [joint.scale for joint in self.config.joints]
         self._counts_per_rad = np.array([s.counts_per_rad for s in self._scales])
@@ -377,9 +377,9 @@ class ServoLink(ABC):
                 or self._homing_start[j]
             ]
             if not_ready:
-                raise SupervisorError(f"cannot stream: joints not enabled in CSP mode: {', '.join(not_ready)}")
+                raise CommandRefusedError(f"cannot stream: joints not enabled in CSP mode: {', '.join(not_ready)}")
             if self._source is not None:
-                raise SupervisorError("a stream is already running; stop_stream() first")
+                raise CommandRefusedError("a stream is already running; stop_stream() first")
             self._setpoint_rad = np.array(self._setpoint_counts, dtype=float) / self._counts_per_rad
             self._stream_cycle = 0
             self._stream_t0 = self.clock.now()
@@ -425,10 +425,10 @@ class ServoLink(ABC):
             raise ValueError(f"home {joint}: offset_rad must be finite and speed_rad_s positive")
         with self._lock:
             if self._source is not None:
-                raise SupervisorError(f"cannot home {joint} while a stream is running")
+                raise CommandRefusedError(f"cannot home {joint} while a stream is running")
             self._require_connected([j])
             if self._state(j) != PowerState.OPERATION_ENABLED:
-                raise SupervisorError(f"cannot home {joint}: joint is {self._state(j).name}, enable it first")
+                raise CommandRefusedError(f"cannot home {joint}: joint is {self._state(j).name}, enable it first")
         scale = self._scales[j]
         speed = max(1, round(speed_rad_s * scale.counts_per_rad))
         for index, subindex, data in (
@@ -648,7 +648,7 @@ class ServoLink(ABC):
             self._abort_stream(None)
             return
         except Exception as err:
-            self._abort_stream(MotionError(f"stream source raised {err!r} at cycle {cycle}"))
+            self._abort_stream(MotionAbortedError(f"stream source raised {err!r} at cycle {cycle}"))
             return
         with self._lock:
             if self._source is not source:
@@ -660,7 +660,7 @@ class ServoLink(ABC):
                 return
             try:
                 target = self._check_setpoint(value, dt)
-            except MotionError as err:
+            except MotionAbortedError as err:
                 self._abort_stream(err)
                 return
             self._setpoint_rad = target
@@ -671,15 +671,15 @@ class ServoLink(ABC):
         try:
             target = np.asarray(value, dtype=float).reshape(-1)
         except (TypeError, ValueError) as err:
-            raise MotionError(f"stream setpoint is not a numeric array: {err}") from err
+            raise MotionAbortedError(f"stream setpoint is not a numeric array: {err}") from err
         if target.shape != (len(self.joint_names),):
-            raise MotionError(f"stream setpoint needs {len(self.joint_names)} joint angles, got shape {target.shape}")
+            raise MotionAbortedError(f"stream setpoint needs {len(self.joint_names)} joint angles, got shape {target.shape}")
         if not np.all(np.isfinite(target)):
-            raise MotionError("stream setpoint has a non-finite value")
+            raise MotionAbortedError("stream setpoint has a non-finite value")
         outside = (target < self._min_rad) | (target > self._max_rad)
         if outside.any():
             j = int(np.argmax(outside))
-            raise SafetyRangeError(
+            raise SetpointRangeError(
                 f"stream setpoint for {self.joint_names[j]} = {target[j]:.4f} rad is outside "
                 f"[{self._min_rad[j]:.4f}, {self._max_rad[j]:.4f}]"
             )
@@ -688,7 +688,7 @@ class ServoLink(ABC):
         if too_fast.any():
             j = int(np.argmax(too_fast))
             speed = abs(target[j] - self._setpoint_rad[j]) / dt_s
-            raise MotionError(
+            raise MotionAbortedError(
                 f"stream setpoint for {self.joint_names[j]} moves at {speed:.3f} rad/s, "
                 f"over max_velocity_rad_s {self._max_velocity[j]:.3f}"
             )

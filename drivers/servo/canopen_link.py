@@ -30,7 +30,7 @@ import canopen
 from can.interfaces.slcan import slcanBus
 from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 
-from cellctl.errors import (
+from drivers.errors import (
     DeviceFaultError,
     DriverError,
     DriverTimeoutError,

@@ -7,11 +7,11 @@
 (0.004, 'virtual')
 >>> ServoConfig.from_url("slcan:///dev/ttyACM0").channel
 '/dev/ttyACM0'
->>> from cellctl.config.loader import model_from_data
->>> model_from_data({"period_s": 0}, ServoConfig, source="servo.yaml")
+>>> from drivers.validation import validate_config
+>>> validate_config({"period_s": 0}, ServoConfig, source="servo.yaml")
 Traceback (most recent call last):
 ...
-cellctl.errors.ConfigError: servo.yaml: period_s: Input should be greater than 0 (got 0)
+drivers.errors.DriverConfigError: servo.yaml: period_s: Input should be greater than 0 (got 0)
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from cellctl.errors import ConfigError
+from drivers.errors import DriverConfigError
 from drivers.servo.cia402 import JointScale
 
 JOINT_NAMES = ("S1", "S2", "S3", "E1", "E2", "W1", "W2")
@@ -118,7 +118,7 @@ class ServoConfig(BaseModel):
         """``virtual://name``, ``slcan:///dev/ttyACM0`` or ``socketcan://can0``."""
         interface, sep, channel = url.partition("://")
         if not sep or interface not in ("virtual", "slcan", "socketcan") or not channel:
-            raise ConfigError(f"servo url {url!r}: expected virtual://NAME, slcan:///dev/PORT or socketcan://IFACE")
+            raise DriverConfigError(f"servo url {url!r}: expected virtual://NAME, slcan:///dev/PORT or socketcan://IFACE")
         return cls(interface=interface, channel=channel, **overrides)
 
     def url(self) -> str:

@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from cellctl.errors import ConfigError, DriverTimeoutError, NotConnectedError
+from drivers.errors import DriverConfigError, DriverTimeoutError, NotConnectedError
 from drivers.modbus_transport import ModbusTransport, exception_text, parse_url
 
 
@@ -21,7 +21,7 @@ from drivers.modbus_transport import ModbusTransport, exception_text, parse_url
     ],
 )
 def test_bad_urls_are_config_errors(url, message):
-    with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace(")", r"\)")):
+    with pytest.raises(DriverConfigError, match=message.replace("(", r"\(").replace(")", r"\)")):
         parse_url(url)
 
 
@@ -81,7 +81,7 @@ import tty  # noqa: E402
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from cellctl.errors import DriverError  # noqa: E402
+from drivers.errors import DriverError  # noqa: E402
 
 
 class GarbagePeer:

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cellctl.errors import NotConnectedError, ProtocolError
+from drivers.errors import NotConnectedError, ProtocolError
 from drivers.camera.base import Frame, StereoPair
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from cellctl.config.loader import load_yaml, model_from_data
-from cellctl.errors import ConfigError
+from drivers.errors import DriverConfigError
 from drivers.camera.config import CamerasSection
 from drivers.camera.factory import make_camera, make_cameras
 
@@ -17,6 +17,10 @@ def sim_cell_section() -> CamerasSection:
     return model_from_data(data, CamerasSection, source="cell.sim.yaml: cameras")
 
 
+def sizes(calibration) -> dict[str, list[int]]:
+    return {name: getattr(calibration, name).image_size for name in ("model", "left", "right")}
+
+
 def test_the_sim_cell_section_names_three_sim_cameras_and_the_rig():
     section = sim_cell_section()
     assert sorted(section.devices) == ["left", "model", "right"]
@@ -25,12 +29,12 @@ def test_the_sim_cell_section_names_three_sim_cameras_and_the_rig():
 
 
 def test_auto_sources_need_the_frame_server_url(calibration):
-    with pytest.raises(ConfigError, match="'auto' needs the frame server URL"):
-        make_cameras(sim_cell_section(), calibration)
+    with pytest.raises(DriverConfigError, match="'auto' needs the frame server URL"):
+        make_cameras(sim_cell_section(), sizes(calibration))
 
 
 def test_the_factory_builds_the_model_camera_and_the_pair(frame_server, calibration):
-    model, pair = make_cameras(sim_cell_section(), calibration, source=frame_server.url)
+    model, pair = make_cameras(sim_cell_section(), sizes(calibration), source=frame_server.url)
     assert type(model).__name__ == "SimCamera" and pair.max_skew_s == 0.005
     with model, pair:
         frame = model.grab()
@@ -41,8 +45,8 @@ def test_the_factory_builds_the_model_camera_and_the_pair(frame_server, calibrat
 
 def test_a_lone_hand_camera_is_a_config_error(calibration):
     section = CamerasSection.model_validate({"devices": {"left": {"backend": "opencv", "source": "0"}}})
-    with pytest.raises(ConfigError, match="configure both left and right"):
-        make_cameras(section, calibration)
+    with pytest.raises(DriverConfigError, match="configure both left and right"):
+        make_cameras(section, sizes(calibration))
 
 
 def test_opencv_options_reach_the_backend(video_file):

@@ -11,7 +11,7 @@ from contextlib import contextmanager
 import numpy as np
 import pytest
 
-from cellctl.errors import DeviceFaultError, DriverError, DriverTimeoutError, NotConnectedError, ProtocolError
+from drivers.errors import DeviceFaultError, DriverError, DriverTimeoutError, NotConnectedError, ProtocolError
 from drivers.camera.base import BlackFrameError, Camera, FrozenFrameError, RawFrame, StereoPair
 from drivers.registry import resolve
 

@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from cellctl.errors import ProtocolError
+from drivers.errors import ProtocolError
 from drivers.conveyor import codec
 from drivers.conveyor.config import ConveyorRegisterMap
 

@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from cellctl.errors import DeviceFaultError, DriverTimeoutError, InputError, MotionError
+from drivers.errors import DeviceFaultError, DriverTimeoutError, InvalidArgumentError, MotionAbortedError
 from drivers.conveyor.base import ConveyorDriver
 from drivers.conveyor.codec import FAULT_CODES
 
@@ -88,15 +88,15 @@ def test_a_stop_from_another_thread_ends_an_index_at_once_not_at_its_timeout(con
         worker.join(timeout=25.0)
     assert not worker.is_alive()
     error = outcome.get("error")
-    assert isinstance(error, MotionError), error
+    assert isinstance(error, MotionAbortedError), error
     assert "index of 5000 mm interrupted by a stop command" in str(error)
     assert not plant.belt.run
 
 
 def test_speed_outside_the_range_is_refused_before_anything_is_written(conveyor, plant):
-    with pytest.raises(InputError, match=r"speed_mm_s=900 outside 0\.\.500 mm/s"):
+    with pytest.raises(InvalidArgumentError, match=r"speed_mm_s=900 outside 0\.\.500 mm/s"):
         conveyor.set_speed(900)
-    with pytest.raises(InputError, match="finite"):
+    with pytest.raises(InvalidArgumentError, match="finite"):
         conveyor.set_speed(float("nan"))
     assert plant.belt.speed_setpoint_mm_s == 0
 
@@ -135,9 +135,9 @@ def test_waiting_for_an_edge_never_blocks_beyond_its_timeout(conveyor):
 
 
 def test_unknown_photo_eye_and_edge_are_input_errors(conveyor):
-    with pytest.raises(InputError, match="unknown photo-eye 'exit'; known: entry, model_station"):
+    with pytest.raises(InvalidArgumentError, match="unknown photo-eye 'exit'; known: entry, model_station"):
         conveyor.wait_photo_eye("exit")
-    with pytest.raises(InputError, match="edge must be"):
+    with pytest.raises(InvalidArgumentError, match="edge must be"):
         conveyor.wait_photo_eye("entry", edge="up")
 
 
@@ -261,9 +261,9 @@ def test_the_drive_refuses_a_stop_at_a_photo_eye_it_does_not_have(conveyor, plan
 
 
 def test_run_to_photo_eye_checks_its_arguments_before_anything_is_written(conveyor, plant):
-    with pytest.raises(InputError, match="unknown photo-eye 'exit'"):
+    with pytest.raises(InvalidArgumentError, match="unknown photo-eye 'exit'"):
         conveyor.run_to_photo_eye("exit", 100.0)
-    with pytest.raises(InputError, match="must be > 0 to run to a photo-eye"):
+    with pytest.raises(InvalidArgumentError, match="must be > 0 to run to a photo-eye"):
         conveyor.run_to_photo_eye("entry", 0.0)
     assert plant.belt.speed_setpoint_mm_s == 0 and not plant.belt.run
 

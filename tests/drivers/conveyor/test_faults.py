@@ -8,7 +8,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from cellctl.errors import DeviceFaultError, DriverError, DriverTimeoutError, NotConnectedError, ProtocolError
+from drivers.errors import DeviceFaultError, DriverError, DriverTimeoutError, NotConnectedError, ProtocolError
 from sim_backends.modbus import start_conveyor_server
 from drivers.conveyor.config import ConveyorConfig
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from cellctl.errors import DeviceFaultError, DriverError
+from drivers.errors import DeviceFaultError, DriverError
 from drivers.conveyor.codec import FAULT_COMMUNICATION_LOSS, comm_timeout_to_counts
 from drivers.conveyor.config import ConveyorConfig, ConveyorRegisterMap
 from drivers.conveyor.modbus import ModbusConveyor

@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from cellctl.errors import DriverTimeoutError, InputError
+from drivers.errors import DriverTimeoutError, InvalidArgumentError
 from drivers.io.base import DigitalIO
 from sim_backends.plant.items import box_centre_mm
 
@@ -44,11 +44,11 @@ def test_stack_light_and_buzzer_read_back(io, service):
 
 
 def test_unknown_output_and_bad_pads_are_refused_before_anything_is_written(io, plant):
-    with pytest.raises(InputError, match="unknown output 'valve_9'; known: valve_1"):
+    with pytest.raises(InvalidArgumentError, match="unknown output 'valve_9'; known: valve_1"):
         io.set_output("valve_9", True)
-    with pytest.raises(InputError, match=r"pad numbers are 1\.\.4, got 5"):
+    with pytest.raises(InvalidArgumentError, match=r"pad numbers are 1\.\.4, got 5"):
         io.set_valves([1, 5], True)
-    with pytest.raises(InputError, match="no pad given"):
+    with pytest.raises(InvalidArgumentError, match="no pad given"):
         io.set_valves([], True)
     assert plant.pneumatics.valve_open == [False] * 4
 
@@ -168,5 +168,5 @@ def test_safe_state_can_keep_the_valves_of_a_held_item(io, plant):
     io.safe_state(keep=("valve_1", "valve_2", "compressor"))
     outputs = io.read_outputs()
     assert outputs["valve_1"] and outputs["valve_2"] and outputs["compressor"] and not outputs["buzzer"]
-    with pytest.raises(InputError, match="unknown output 'valve_7'"):
+    with pytest.raises(InvalidArgumentError, match="unknown output 'valve_7'"):
         io.safe_state(keep=("valve_7",))

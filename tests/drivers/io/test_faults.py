@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from cellctl.errors import DeviceFaultError, DriverError, DriverTimeoutError, NotConnectedError, ProtocolError
+from drivers.errors import DeviceFaultError, DriverError, DriverTimeoutError, NotConnectedError, ProtocolError
 
 WORST_CASE_S = 0.4 + 0.2  # timeout_s 0.2 × 2 attempts, plus slack
 

@@ -9,6 +9,7 @@ from hypothesis import given, strategies as st
 
 from cellctl.config.loader import model_from_data
 from cellctl.errors import ConfigError
+from drivers.errors import DriverConfigError
 from drivers.servo import cia402 as c
 from drivers.servo.cia402 import PowerState
 from drivers.servo.config import ServoConfig
@@ -112,7 +113,7 @@ def test_config_errors_name_the_key():
         model_from_data({"interface": "usb"}, ServoConfig, source="servo.yaml")
     with pytest.raises(ConfigError, match="heartbeat_timeout_s must exceed"):
         model_from_data({"heartbeat_timeout_s": 0.05}, ServoConfig, source="servo.yaml")
-    with pytest.raises(ConfigError, match="expected virtual://NAME"):
+    with pytest.raises(DriverConfigError, match="expected virtual://NAME"):
         ServoConfig.from_url("can0")
 
 

@@ -8,7 +8,7 @@ import uuid
 import numpy as np
 import pytest
 
-from cellctl.errors import DeviceFaultError
+from drivers.errors import DeviceFaultError
 from drivers.servo.canopen_link import CanopenServoLink
 from drivers.servo.config import ServoConfig
 from sim_backends.canopen import start_servo_nodes

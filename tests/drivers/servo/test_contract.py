@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from cellctl.errors import DeviceFaultError, MotionError, NotConnectedError, SafetyRangeError, SupervisorError
+from drivers.errors import DeviceFaultError, MotionAbortedError, NotConnectedError, SetpointRangeError, CommandRefusedError
 from drivers.servo import cia402
 from drivers.servo.cia402 import PowerState
 
@@ -97,7 +97,7 @@ def test_setpoint_outside_the_joint_range_stops_the_stream(rig):
     beyond[1] = math.radians(120)  # S2 range is ±91°
     link.start_stream(lambda i, t: beyond)
     assert link.wait_stream(timeout_s=5.0)
-    assert isinstance(link.stream_error, SafetyRangeError)
+    assert isinstance(link.stream_error, SetpointRangeError)
     assert "S2" in str(link.stream_error)
     assert np.allclose(link.setpoints_rad(), start, atol=1e-4)  # held, nothing sent
 
@@ -108,13 +108,13 @@ def test_setpoint_jump_faster_than_the_joint_stops_the_stream(rig):
     jump = link.positions_rad() + np.array([0, 0, 0, 0.3, 0, 0, 0])
     link.start_stream(lambda i, t: jump)
     assert link.wait_stream(timeout_s=5.0)
-    assert isinstance(link.stream_error, MotionError)
+    assert isinstance(link.stream_error, MotionAbortedError)
     assert "E1" in str(link.stream_error) and "max_velocity_rad_s" in str(link.stream_error)
 
 
 def test_stream_needs_every_joint_enabled(rig):
     rig.link.enable(["S1"], timeout_s=5.0)
-    with pytest.raises(SupervisorError, match="S2"):
+    with pytest.raises(CommandRefusedError, match="S2"):
         rig.link.start_stream(lambda i, t: None)
 
 
@@ -242,7 +242,7 @@ def test_homing_on_current_position_sets_the_home_offset(rig):
     link.home("W1", method=cia402.HOMING_ON_CURRENT_POSITION, offset_rad=0.25, timeout_s=10.0)
     assert link.states()["W1"].homed
     rig.wait_for(lambda: abs(link.positions_rad()[5] - 0.25) < 1e-4, what="W1 reads the home offset")
-    with pytest.raises(SupervisorError, match="enable"):
+    with pytest.raises(CommandRefusedError, match="enable"):
         link.disable(["E2"], timeout_s=5.0)
         link.home("E2")
 

@@ -11,7 +11,7 @@ import can
 import numpy as np
 import pytest
 
-from cellctl.errors import DeviceFaultError, DriverTimeoutError, NotConnectedError, ProtocolError
+from drivers.errors import DeviceFaultError, DriverTimeoutError, NotConnectedError, ProtocolError
 from drivers.servo import cia402
 from drivers.servo.canopen_link import CanopenServoLink
 from drivers.servo.cia402 import PowerState
