@@ -74,7 +74,7 @@ class CMASearch:
     def recognize(self, left_bgr: np.ndarray, right_bgr: np.ndarray, seed: int = 0) -> Estimate:
         rec = self.recognizer
         start = time.perf_counter()
-        features = (rec.scorer.features(left_bgr), rec.scorer.features(right_bgr))
+        features = rec.scorer.features(left_bgr, right_bgr)
         span = self.upper - self.lower
 
         def fitness(unit: np.ndarray) -> np.ndarray:

@@ -81,7 +81,7 @@ def main() -> None:
             # Stage split on one pair.
             L, R = cv2.imread(str(files[0][0])), cv2.imread(str(files[0][1]))
             t0 = time.process_time()
-            features = (recognizer.scorer.features(L), recognizer.scorer.features(R))
+            features = recognizer.scorer.features(L, R)
             stages["features"].append((time.process_time() - t0) * 1000)
             t0 = time.process_time()
             recognizer.search.run(lambda p: recognizer.ga_scorer.hue_fitness(pose4_to_matrix(p), features),

@@ -182,7 +182,7 @@ def plot_fitness_command(
     result = recognizer.recognize(left_image, right_image, seed=seed)
     pose = (result.x_mm, result.y_mm, result.z_mm, result.theta_deg)
     scorer = recognizer.ga_scorer
-    features = (scorer.features(left_image), scorer.features(right_image))
+    features = scorer.features(left_image, right_image)
     maps = fitness_maps(scorer, features, pose, span_mm=span_mm)
     _write_image(out, plot_fitness(maps, pose, title=f"{model.name}: found={result.found}"))
     peak = divmod(int(maps["xy"].argmax()), maps["xy"].shape[1])

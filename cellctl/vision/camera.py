@@ -59,13 +59,20 @@ class PinholeCamera:
         return xd, yd
 
     @property
+    def _distorted(self) -> bool:
+        return bool(np.any(np.asarray(self.dist) != 0))
+
+    @property
     def _coefficients(self) -> tuple[float, ...]:
         return tuple(float(c) for c in self.dist)
 
     def _pixels(self, X: np.ndarray, Y: np.ndarray, Z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         in_front = Z > _MIN_DEPTH_MM
         inverse = 1.0 / np.where(in_front, Z, _MIN_DEPTH_MM)
-        xd, yd = self.distort_normalized(X * inverse, Y * inverse)
+        if self._distorted:
+            xd, yd = self.distort_normalized(X * inverse, Y * inverse)
+        else:  # an undistorted (rectified) image: the pinhole alone
+            xd, yd = X * inverse, Y * inverse
         K = self.K
         u = xd * K[0, 0] + K[0, 2]
         v = yd * K[1, 1] + K[1, 2]

@@ -38,16 +38,19 @@ plain print (turns by 180°) and pins x, y, z where the print has no texture.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from cellctl.vision import kernels
 from cellctl.vision.camera import PinholeCamera
 from cellctl.vision.photomodel import (
     DotSet, PhotoModel, belt_value, circular_difference_deg, glint_mask, remove_glints,
 )
+from cellctl.vision.rectify import Rectifier, scaled_kernel
 
 
 class FitnessConstants(BaseModel):
@@ -70,6 +73,10 @@ class FitnessConstants(BaseModel):
     glint_fraction: float = Field(0.6, gt=0, description="see photomodel.glint_mask")
     outline_step_mm: float = Field(3.0, gt=0, description="spacing of the outline points of the chamfer term")
     outline_truncation_px: float = Field(8.0, gt=0, description="chamfer distances are capped here")
+    image_scale: float = Field(
+        0.5, gt=0, le=1, description="images are undistorted at this fraction of their size before scoring; "
+        "pixel sizes above are full-resolution pixels"
+    )
 
     def max_fitness(self, n_inner: int, n_outer: int) -> float:
         """F when every dot is visible and votes its best (per camera, hence per Eq. 5)."""
@@ -80,7 +87,8 @@ class FitnessConstants(BaseModel):
 # saturation or value is too low for the hue to mean anything.  Every vote of
 # Eqs. 6–7 is a function of (model dot class, image code), so it is one lookup.
 ACHROMATIC = 180
-N_CODES = 181
+OUTSIDE = 181  # a working pixel whose source lies off the sensor: votes 0 (like an invisible dot)
+N_CODES = 182
 
 
 def hue_codes(hsv: np.ndarray, background_hue_deg: float, constants: "FitnessConstants",
@@ -113,8 +121,10 @@ def vote_tables(background_hue_deg: float, constants: "FitnessConstants") -> tup
     match = np.zeros((N_CODES, N_CODES), bool)
     match[:180, :180] = pairwise <= c.inner_hue_tolerance_deg
     match[ACHROMATIC, ACHROMATIC] = True
+    background_in = np.append(background_in, False)
     inner = np.where(match, c.inner_match, np.where(background_in[None, :], c.inner_on_background, 0.0))
-    outer = np.where(background_out, c.outer_on_background, c.outer_otherwise)
+    outer = np.where(np.append(background_out, False), c.outer_on_background, c.outer_otherwise)
+    inner[:, OUTSIDE] = outer[OUTSIDE] = 0.0
     return inner.astype(np.float32), outer.astype(np.float32)
 
 
@@ -129,38 +139,49 @@ class ImageFeatures:
     edge_distance: np.ndarray | None = None  # (H, W, 1) float32 px to the nearest belt/not-belt boundary, capped
 
     @classmethod
-    def from_bgr(cls, image: np.ndarray, background_hue_deg: float, constants: FitnessConstants) -> "ImageFeatures":
+    def from_bgr(cls, image: np.ndarray, background_hue_deg: float, constants: FitnessConstants,
+                 outside: np.ndarray | None = None, scale: float = 1.0) -> "ImageFeatures":
+        """Preprocess one (already rectified) image; ``scale`` converts the
+        constants' full-resolution pixel sizes, ``outside`` marks pixels that see nothing."""
         h, w = image.shape[:2]
-        hsv = cv2.cvtColor(remove_glints(image, constants.hue_glint_size_px), cv2.COLOR_BGR2HSV)
+        hsv = cv2.cvtColor(remove_glints(image, scaled_kernel(constants.hue_glint_size_px, scale)), cv2.COLOR_BGR2HSV)
         belt = belt_value(hsv, background_hue_deg, constants.saturation_min)
         # Larger glints weigh 0 in the NCC: they move with the viewpoint, and on a
         # plain cloth they would dominate its variance.
-        weight = 255 - glint_mask(image, belt, constants.glint_tophat_px, constants.glint_fraction)
-        image = remove_glints(image, constants.glint_size_px)
+        weight = 255 - glint_mask(image, belt, scaled_kernel(constants.glint_tophat_px, scale), constants.glint_fraction,
+                                  dilation_px=scaled_kernel(5, scale))
+        image = remove_glints(image, scaled_kernel(constants.glint_size_px, scale))
         # Blur in uint8 (3× faster than float32), then float for sub-pixel sampling.
         # A ±2σ kernel (OpenCV's default is ±3σ): the tails add nothing but time.
-        size = 2 * int(np.ceil(2.0 * constants.blur_sigma_px)) + 1
+        sigma = constants.blur_sigma_px * scale
+        size = 2 * int(np.ceil(2.0 * sigma)) + 1
         stacked = cv2.cvtColor(image, cv2.COLOR_BGR2BGRA)  # 10× faster than np.dstack
         stacked[..., 3] = weight
-        blurred = cv2.GaussianBlur(stacked, (size, size), constants.blur_sigma_px).astype(np.float32)
+        if outside is not None:
+            stacked[..., 3][outside] = 0
+        blurred = cv2.GaussianBlur(stacked, (size, size), sigma).astype(np.float32)
         blurred[..., 3] *= np.float32(1.0 / 255.0)
         code = hue_codes(hsv, background_hue_deg, constants, belt)
+        if outside is not None:
+            code[outside] = OUTSIDE
         return cls(code=code.ravel(), blurred=blurred, width=w, height=h,
-                   edge_distance=_edge_distance(code, background_hue_deg, constants))
+                   edge_distance=_edge_distance(code, background_hue_deg, constants, scale))
 
 
-def _edge_distance(code: np.ndarray, background_hue_deg: float, constants: FitnessConstants) -> np.ndarray:
-    """Distance (px, capped at ``outline_truncation_px``) to the boundary between
+def _edge_distance(code: np.ndarray, background_hue_deg: float, constants: FitnessConstants,
+                   scale: float = 1.0) -> np.ndarray:
+    """Distance (working px, capped at ``outline_truncation_px`` · scale) to the boundary between
     belt (Eq. 7's "background" hue) and everything else: where the item's
     outline should lie.  Its opening drops the belt's noise specks."""
     hue = np.arange(180, dtype=np.float32) * 2.0
-    belt_code = np.append(circular_difference_deg(hue, background_hue_deg) <= constants.outer_hue_tolerance_deg, False)
+    belt_code = np.append(circular_difference_deg(hue, background_hue_deg) <= constants.outer_hue_tolerance_deg,
+                          [False, True])  # ACHROMATIC, OUTSIDE (no boundary at the sensor's edge)
     not_belt = (~belt_code[code]).astype(np.uint8)
     square = np.ones((3, 3), np.uint8)
     not_belt = cv2.morphologyEx(not_belt, cv2.MORPH_OPEN, square)
     edge = not_belt ^ cv2.erode(not_belt, square)
     distance = cv2.distanceTransform(1 - edge, cv2.DIST_L2, 3)
-    return np.minimum(distance, np.float32(constants.outline_truncation_px))[..., None]
+    return np.minimum(distance, np.float32(constants.outline_truncation_px * scale))[..., None]
 
 
 def resample_outline(outline_mm: np.ndarray, step_mm: float) -> np.ndarray:
@@ -179,24 +200,13 @@ def resample_outline(outline_mm: np.ndarray, step_mm: float) -> np.ndarray:
                             np.zeros_like(t)]).astype(np.float32)
 
 
-def _pixel_index(u: np.ndarray, v: np.ndarray, width: int, height: int) -> np.ndarray:
-    """Integer pixel lookup (nearest pixel centre) as a flat index, clipped into the image."""
-    ui = np.clip(u + 0.5, 0, width - 1).astype(np.int32)  # u ≥ −0.5 where visible: truncation = rounding
-    vi = np.clip(v + 0.5, 0, height - 1).astype(np.int32)
-    return vi * width + ui
-
-
-def bilinear_sample(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Sample an (H, W, C) float32 image at sub-pixel points (u, v) (M, N) → (M, N, C) (cv2.remap)."""
-    m, n = u.shape
-    map_u = np.ascontiguousarray(u, dtype=np.float32)
-    map_v = np.ascontiguousarray(v, dtype=np.float32)
-    out = cv2.remap(image, map_u, map_v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    return out.reshape(m, n, -1)
-
-
 class StereoScorer:
-    """Scores many poses at once against one stereo pair for one photo model."""
+    """Scores many poses at once against one stereo pair for one photo model.
+
+    :attr:`cameras` are the hand cameras as calibrated (full resolution,
+    distorted: :meth:`project` and drawings use them); poses are scored on
+    the images rectified by :class:`~cellctl.vision.rectify.Rectifier` at
+    ``constants.image_scale``, through its distortion-free working cameras."""
 
     def __init__(
         self,
@@ -211,10 +221,17 @@ class StereoScorer:
         self.cameras = (left, right)
         self.T_cam_hand = tuple(np.linalg.inv(c.T_hand_cam) for c in self.cameras)
         self.constants = constants or FitnessConstants()
-        self.inner = inner if inner is not None else model.inner
-        self.outer = outer if outer is not None else model.outer
+        self.rectifiers = tuple(Rectifier(c, self.constants.image_scale) for c in self.cameras)
+        self.scale = self.rectifiers[0].scale
+        self.working_cameras = tuple(r.camera for r in self.rectifiers)
+        self._intrinsics = tuple(np.array([c.K[0, 0], c.K[1, 1], c.K[0, 2], c.K[1, 2]]) for c in self.working_cameras)
         inner_table, self.outer_table = vote_tables(model.background_hue_deg, self.constants)
         self.inner_table = inner_table.ravel()
+        self.outline = resample_outline(model.outline_mm, self.constants.outline_step_mm)
+        self._set_dots(inner if inner is not None else model.inner, outer if outer is not None else model.outer)
+
+    def _set_dots(self, inner: DotSet, outer: DotSet) -> None:
+        self.inner, self.outer = inner, outer
         dot_class = np.where(
             self.inner.chromatic, np.clip(np.rint(self.inner.hue_deg / 2.0), 0, 179) % 180, ACHROMATIC
         ).astype(np.int32)
@@ -223,41 +240,53 @@ class StereoScorer:
         self.n_inner = len(self.inner)
         colours = np.vstack([self.inner.bgr, self.outer.bgr]).astype(np.float32)
         self.colours_centred = colours - colours.mean(axis=0)
-        self.colours_norm = np.sqrt((self.colours_centred**2).sum(axis=0)) + 1e-6
+        self.colours_squared = self.colours_centred**2
+        self.colours_norm = np.sqrt(self.colours_squared.sum(axis=0)) + 1e-6
         self.max_fitness = self.constants.max_fitness(len(self.inner), len(self.outer))
-        self.outline = resample_outline(model.outline_mm, self.constants.outline_step_mm)
         # An NCC over fewer dots (in weight) than this is no evidence of a match.
         self.min_weight = max(8.0, 0.05 * len(self.points))
 
-    def features(self, image: np.ndarray) -> ImageFeatures:
-        return ImageFeatures.from_bgr(image, self.model.background_hue_deg, self.constants)
+    def with_dots(self, inner_index: np.ndarray, outer_index: np.ndarray) -> "StereoScorer":
+        """The same scorer (cameras, rectification maps, tables) on a subset of the dots."""
+        other = copy.copy(self)
+        other._set_dots(self.inner.subset(inner_index), self.outer.subset(outer_index))
+        return other
+
+    def features(self, left: np.ndarray, right: np.ndarray) -> tuple[ImageFeatures, ImageFeatures]:
+        """Rectify and preprocess one stereo pair (full-resolution BGR images as the cameras deliver them)."""
+        return tuple(
+            ImageFeatures.from_bgr(rectifier(image), self.model.background_hue_deg, self.constants,
+                                   outside=rectifier.outside, scale=rectifier.scale)
+            for rectifier, image in zip(self.rectifiers, (left, right))
+        )
 
     def project(self, T_hand_model: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Per camera: pixels (M, N, 2) and visibility (M, N) of all dots (S_in then S_out)."""
+        """Per camera: full-resolution pixels (M, N, 2) and visibility (M, N) of all dots (S_in then S_out)."""
         T = np.asarray(T_hand_model, dtype=np.float64)
         return [cam.project(self.points, np.matmul(Tch, T)) for cam, Tch in zip(self.cameras, self.T_cam_hand)]
 
-    def _project_uv(self, T_hand_model: np.ndarray):
+    def _cam_poses(self, T_hand_model: np.ndarray):
+        """Per camera: (T_cam_model (M, 4, 4) float64, working intrinsics (fx, fy, cx, cy), camera)."""
         T = np.asarray(T_hand_model, dtype=np.float64)
-        return [cam.project_uv(self.points, np.matmul(Tch, T)) for cam, Tch in zip(self.cameras, self.T_cam_hand)]
+        if T.ndim == 2:
+            T = T[None]
+        return [(np.ascontiguousarray(np.matmul(Tch, T)), intrinsics, camera)
+                for Tch, intrinsics, camera in zip(self.T_cam_hand, self._intrinsics, self.working_cameras)]
 
     def hue_fitness(
         self, T_hand_model: np.ndarray, features: tuple[ImageFeatures, ImageFeatures], details: bool = False
     ):
         """Eq. 5 for M poses → F (M,); with ``details`` also the per-camera
         fraction of S_in dots that match (Eq. 6 case A), shape (2, M)."""
-        n_in = self.n_inner
         total = 0.0
         matched_fraction = []
-        for (u, v, visible), feat in zip(self._project_uv(T_hand_model), features):
-            code = feat.code[_pixel_index(u, v, feat.width, feat.height)]
+        for (T, intrinsics, _), feat in zip(self._cam_poses(T_hand_model), features):
             # Eq. 6 over S_in, Eq. 7 over S_out; invisible dots vote 0.
-            inner = self.inner_table[self.inner_offset + code[:, :n_in]]
-            outer = self.outer_table[code[:, n_in:]]
-            votes = np.where(visible, np.concatenate([inner, outer], axis=1), np.float32(0.0))
-            total = total + votes.sum(axis=1, dtype=np.float64)
-            if details:
-                matched_fraction.append((votes[:, :n_in] == self.constants.inner_match).mean(axis=1))
+            votes, matched = kernels.hue_votes(T, self.points, intrinsics, feat.width, feat.height, feat.code,
+                                               self.inner_offset, self.inner_table, self.outer_table, self.n_inner,
+                                               np.float32(self.constants.inner_match))
+            total = total + votes
+            matched_fraction.append(matched / max(self.n_inner, 1))
         fitness = total / 2.0  # Eq. 5
         if details:
             return fitness, np.array(matched_fraction)
@@ -269,41 +298,19 @@ class StereoScorer:
         Dots outside an image are left out and dots on a glint weigh 0 (the
         4th channel of ``blurred``); a camera's NCC is multiplied by the
         fraction of dots it sees, so leaving the image is never rewarded."""
-        scores = []
-        A = self.colours_centred  # (N, 3)
-        for (u, v, visible), feat in zip(self._project_uv(T_hand_model), features):
-            sampled = bilinear_sample(feat.blurred, u, v)  # (M, N, 4)
-            B = sampled[..., :3] - np.float32(128.0)  # offset against cancellation
-            w = visible * sampled[..., 3]  # glints weigh 0
-            n = w.sum(axis=1)[:, None] + 1e-6  # (M, 1)
-            Wb = B * w[..., None]
-            sum_a, sum_aa = w @ A, w @ (A * A)  # (M, 3)
-            sum_b = Wb.sum(axis=1, dtype=np.float64)
-            sum_bb = np.einsum("mnc,mnc->mc", Wb, B, dtype=np.float64)
-            sum_ab = np.einsum("mnc,nc->mc", Wb, A, dtype=np.float64)
-            cov = sum_ab - sum_a * sum_b / n
-            var = np.maximum(sum_aa - sum_a**2 / n, 0) * np.maximum(sum_bb - sum_b**2 / n, 0)
-            ncc = cov / (np.sqrt(var) + 1e-6)
-            # |NCC| ≤ 1 (Cauchy–Schwarz) except by cancellation when almost no
-            # weight is left (pose off the image, dots on glints): then no score.
-            ncc = np.where(n >= self.min_weight, np.clip(ncc, -1.0, 1.0), 0.0)
-            scores.append(ncc.mean(axis=1) * (visible.sum(axis=1) / len(self.points)))
+        scores = [kernels.colour_ncc(T, self.points, intrinsics, feat.blurred, self.colours_centred, self.min_weight)
+                  for (T, intrinsics, _), feat in zip(self._cam_poses(T_hand_model), features)]
         return (scores[0] + scores[1]) / 2.0
 
     def outline_distance(self, T_hand_model: np.ndarray, features: tuple[ImageFeatures, ImageFeatures]) -> np.ndarray:
-        """Chamfer term (M,): mean distance (px, capped) from the projected model
+        """Chamfer term (M,): mean distance (full-resolution px, capped) from the projected model
         outline to the belt/not-belt boundary in each image, both cameras.
 
         The outlines are irregular (a soft cloth in a bag), so this tells a
         pose from its turn by 180° even where a plain print cannot.  Points
         outside an image count as capped."""
-        T = np.asarray(T_hand_model, dtype=np.float64)
-        if T.ndim == 2:
-            T = T[None]
-        cap = np.float32(self.constants.outline_truncation_px)
-        total = np.zeros(len(T))
-        for camera, T_cam_hand, feat in zip(self.cameras, self.T_cam_hand, features):
-            u, v, visible = camera.project_uv(self.outline, np.matmul(T_cam_hand, T))
-            distance = bilinear_sample(feat.edge_distance, u, v)[..., 0]
-            total += np.where(visible, distance, cap).mean(axis=1)
-        return total / 2.0
+        cap = float(self.constants.outline_truncation_px * self.scale)
+        total = 0.0
+        for (T, intrinsics, _), feat in zip(self._cam_poses(T_hand_model), features):
+            total = total + kernels.outline_chamfer(T, self.outline, intrinsics, feat.edge_distance[..., 0], cap)
+        return total / (2.0 * self.scale)  # in full-resolution pixels

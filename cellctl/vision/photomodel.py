@@ -278,7 +278,8 @@ def remove_glints(image: np.ndarray, size_px: int = 5) -> np.ndarray:
     return cv2.morphologyEx(image, cv2.MORPH_OPEN, np.ones((size_px, size_px), np.uint8))
 
 
-def glint_mask(image: np.ndarray, belt_value_dn: float, size_px: int = 15, fraction: float = 0.6) -> np.ndarray:
+def glint_mask(image: np.ndarray, belt_value_dn: float, size_px: int = 15, fraction: float = 0.6,
+               dilation_px: int = 5) -> np.ndarray:
     """uint8 mask (0/255) of the bag's larger glints: where the *darkest*
     channel stands out of a ``size_px`` grey opening by ``fraction`` × the
     belt's value.  A lamp's reflection is white (all channels high) and
@@ -290,7 +291,7 @@ def glint_mask(image: np.ndarray, belt_value_dn: float, size_px: int = 15, fract
     # Square kernels: OpenCV runs them separably, 7× faster than a disc of 15.
     tophat = cv2.morphologyEx(darkest_channel(image), cv2.MORPH_TOPHAT, np.ones((size_px, size_px), np.uint8))
     _, mask = cv2.threshold(tophat, fraction * belt_value_dn, 255, cv2.THRESH_BINARY)
-    return cv2.dilate(mask, np.ones((5, 5), np.uint8))
+    return cv2.dilate(mask, np.ones((dilation_px, dilation_px), np.uint8)) if dilation_px > 1 else mask
 
 
 def darkest_channel(image: np.ndarray) -> np.ndarray:

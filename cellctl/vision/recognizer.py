@@ -36,7 +36,7 @@ from cellctl.config.cameras import CamerasConfig
 from cellctl.errors import InputError
 from cellctl.vision.camera import PinholeCamera
 from cellctl.vision.fitness import FitnessConstants, StereoScorer
-from cellctl.vision.photomodel import PhotoModel, check_image
+from cellctl.vision.photomodel import PhotoModel, check_image, circular_difference_deg
 from cellctl.vision.poses import pose4_to_matrix, pose6_to_matrix, wrap_deg
 from cellctl.vision.refine import RefineSettings, refine, refine_many, scaled_matrices, start_candidates
 from cellctl.vision.search.ga import PRESETS, GAConfig, GeneticSearch
@@ -71,8 +71,17 @@ class RecognizerSettings(BaseModel):
     z_range_mm: tuple[float, float] = (535.0, 835.0)
     theta_range_deg: tuple[float, float] = (-180.0, 180.0)
     tilt_range: float = Field(0.05, gt=0, le=1, description="6-DOF: |ε1|, |ε2| bound (0.05 ≈ 5.7°)")
-    seed_from_blob: bool = Field(True, description="seed part of the GA at the triangulated non-belt blob")
+    seed_from_blob: bool = Field(
+        True, description="search around each triangulated non-belt blob in turn, part of the GA seeded there"
+    )
     seed_fraction: float = Field(0.25, ge=0, le=1)
+    max_regions: int = Field(3, ge=1, description="candidate regions searched at most (the most plausible first)")
+    region_gap_mm: float = Field(30.0, gt=0, description="the two blob centroid rays must pass this close")
+    region_merge_mm: float = Field(20.0, gt=0, description="candidates closer than this in x, y are one")
+    region_z_mm: float = Field(60.0, gt=0, description="± z of a region's search box around its triangulated point")
+    region_margin_mm: float = Field(
+        20.0, ge=0, description="± x, y of a region's search box: half the model's radius plus this"
+    )
     retry_outline_px: float = Field(
         3.0, gt=0, description="a second GA run when the found pose's outline chamfer exceeds this (px) ..."
     )
@@ -135,20 +144,11 @@ class Recognizer:
         self.right = PinholeCamera.from_config(cameras.right)
         s = self.settings
         self.scorer = StereoScorer(model, self.left, self.right, s.fitness)
-        self.ga_scorer = StereoScorer(
-            model, self.left, self.right, s.fitness,
-            inner=model.inner.subset(_stride_subset(len(model.inner), s.ga_inner)),
-            outer=model.outer.subset(_stride_subset(len(model.outer), s.ga_outer)),
-        )
-        self.refine_scorer = StereoScorer(
-            model, self.left, self.right, s.fitness,
-            inner=model.inner.subset(_stride_subset(len(model.inner), s.refine_inner)),
-            outer=model.outer.subset(_stride_subset(len(model.outer), s.refine_outer)),
-        )
-        self.final_scorer = StereoScorer(
-            model, self.left, self.right, s.fitness,
-            inner=model.inner.subset(_stride_subset(len(model.inner), s.final_inner)),
-            outer=model.outer.subset(_stride_subset(len(model.outer), s.final_outer)),
+        # The same scorer (rectification maps, vote tables) on fewer dots per stage.
+        self.ga_scorer, self.refine_scorer, self.final_scorer = (
+            self.scorer.with_dots(_stride_subset(len(model.inner), n_in), _stride_subset(len(model.outer), n_out))
+            for n_in, n_out in ((s.ga_inner, s.ga_outer), (s.refine_inner, s.refine_outer),
+                                (s.final_inner, s.final_outer))
         )
         if s.pose_space == "4dof":
             lower = [s.x_range_mm[0], s.y_range_mm[0], s.z_range_mm[0], s.theta_range_deg[0]]
@@ -159,6 +159,14 @@ class Recognizer:
             upper = [s.x_range_mm[1], s.y_range_mm[1], s.z_range_mm[1], s.tilt_range, s.tilt_range, 1.0]
             self._to_matrix = pose6_to_matrix
         self.search = GeneticSearch(lower, upper, s.ga)
+        # A blob's centroid lies within about half the item's radius of Σ_M's
+        # origin (part of it out of view, a neighbour merged into it).
+        radius = float(np.max(np.hypot(model.outline_mm[:, 0], model.outline_mm[:, 1])))
+        self._region_reach_mm = 0.5 * radius + s.region_margin_mm
+        hue = np.arange(180, dtype=np.float32) * 2.0
+        near_belt = circular_difference_deg(hue, model.background_hue_deg) <= s.fitness.outer_hue_tolerance_deg
+        # Code → "belt" (Eq. 7's background); achromatic is not belt, off the sensor counts as belt.
+        self._belt_code = np.concatenate([near_belt, [False, True]])
         self._expected_sizes = (self.left.image_size, self.right.image_size)
 
     def _check(self, image: np.ndarray, name: str, size: tuple[int, int]) -> np.ndarray:
@@ -176,57 +184,91 @@ class Recognizer:
         theta = np.degrees(np.arctan2(T[1, 0], T[0, 0]))
         return np.array([best[0], best[1], best[2], theta])
 
-    def blob_position(self, features) -> np.ndarray | None:
-        """Hand-frame point where the rays through the centroids of the non-belt
-        pixels in both images pass closest (the item's middle, roughly), or None.
+    def candidate_regions(self, features) -> list[np.ndarray]:
+        """Hand-frame points of the items in view, the most plausible first (at most ``max_regions``).
 
-        Only a hint for the GA's first generation: a wrong hint costs nothing
-        but the seeded individuals."""
-        rays = []
-        for camera, feat in zip(self.scorer.cameras, features):
-            code = feat.code.reshape(feat.height, feat.width)[::4, ::4]
-            not_belt = self.scorer.outer_table[code] != self.scorer.constants.outer_on_background
-            # Noise and the belt's streaks give scattered pixels, the conveyor
-            # frame strips at the borders; an item gives one large blob.
-            mask = cv2.morphologyEx(not_belt.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+        Every non-belt blob of the left image is paired with every one of the
+        right image; a pair whose centroid rays pass within ``region_gap_mm``
+        at a z inside the search box is a candidate.  Candidates are ranked by
+        how well both blobs' areas match the model's area seen at that z
+        (|log ratio|, summed over the cameras): a neighbour of another size, a
+        sliver of one at the edge or two items merged into one blob rank
+        behind the item itself.  The search then tries each in turn."""
+        s = self.settings
+        belt_code = self._belt_code
+        blobs = []
+        for camera, feat in zip(self.scorer.working_cameras, features):
+            code = feat.code.reshape(feat.height, feat.width)[::2, ::2]
+            # Noise and the belt's streaks give scattered pixels (the opening drops them).
+            mask = cv2.morphologyEx((~belt_code[code]).astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
             count, _, stats, centroids = cv2.connectedComponentsWithStats(mask, connectivity=8)
-            if count <= 1:
-                return None
-            best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-            if stats[best, cv2.CC_STAT_AREA] < 0.005 * mask.size:
-                return None
-            uv = centroids[best][None] * 4.0
-            direction = np.append(camera.undistort_pixels(uv)[0], 1.0)
+            K_inverse = np.linalg.inv(camera.K)
             R, t = camera.T_hand_cam[:3, :3], camera.T_hand_cam[:3, 3]
-            d = R @ direction
-            rays.append((t, d / np.linalg.norm(d)))
-        (p1, d1), (p2, d2) = rays
-        # Closest points of two lines: solve for s, t in p1 + s d1 ≈ p2 + t d2.
-        A = np.array([[d1 @ d1, -d1 @ d2], [d1 @ d2, -d2 @ d2]])
-        b = np.array([(p2 - p1) @ d1, (p2 - p1) @ d2])
-        try:
-            s_, t_ = np.linalg.solve(A, b)
-        except np.linalg.LinAlgError:
-            return None
-        point = (p1 + s_ * d1 + p2 + t_ * d2) / 2.0
-        low, high = self.settings.z_range_mm
-        return point if np.all(np.isfinite(point)) and low <= point[2] <= high else None
+            found = []
+            for label in range(1, count):
+                area = stats[label, cv2.CC_STAT_AREA]
+                if area < 0.005 * mask.size:
+                    continue
+                direction = R @ (K_inverse @ np.array([*(2.0 * centroids[label]), 1.0]))
+                found.append((t, direction / np.linalg.norm(direction), 4.0 * float(area), camera.K[0, 0] * camera.K[1, 1]))
+            blobs.append(found)
+        low, high = s.z_range_mm
+        ranked = []
+        for p1, d1, area1, f1 in blobs[0]:
+            for p2, d2, area2, f2 in blobs[1]:
+                # Closest points of two lines: solve for a, b in p1 + a d1 ≈ p2 + b d2.
+                A = np.array([[d1 @ d1, -d1 @ d2], [d1 @ d2, -d2 @ d2]])
+                if abs(np.linalg.det(A)) < 1e-12:
+                    continue
+                a_, b_ = np.linalg.solve(A, np.array([(p2 - p1) @ d1, (p2 - p1) @ d2]))
+                q1, q2 = p1 + a_ * d1, p2 + b_ * d2
+                point = (q1 + q2) / 2.0
+                if not (np.all(np.isfinite(point)) and low <= point[2] <= high
+                        and np.linalg.norm(q1 - q2) <= s.region_gap_mm):
+                    continue
+                expected = self.model.area_mm2 / point[2] ** 2
+                mismatch = abs(np.log(area1 / (f1 * expected))) + abs(np.log(area2 / (f2 * expected)))
+                ranked.append((mismatch, point))
+        ranked.sort(key=lambda entry: entry[0])
+        points: list[np.ndarray] = []
+        for _, point in ranked:
+            if all(np.linalg.norm(point[:2] - other[:2]) > s.region_merge_mm for other in points):
+                points.append(point)
+            if len(points) >= s.max_regions:
+                break
+        return points
 
-    def _search(self, features, rng: np.random.Generator):
+    def _search_box(self, centre: np.ndarray | None) -> GeneticSearch:
+        """The GA over the whole box, or over the part of it around one candidate region."""
+        if centre is None:
+            return self.search
+        s = self.settings
+        lower, upper = self.search.lower.copy(), self.search.upper.copy()
+        reach = np.array([self._region_reach_mm, self._region_reach_mm, s.region_z_mm])
+        lower[:3] = np.maximum(lower[:3], np.minimum(centre - reach, upper[:3] - 2 * reach))
+        upper[:3] = np.minimum(upper[:3], np.maximum(centre + reach, lower[:3] + 2 * reach))
+        return GeneticSearch(lower, upper, s.ga)
+
+    def _seeds(self, points: list[np.ndarray], rng: np.random.Generator) -> np.ndarray | None:
+        """First-generation individuals at the candidate regions, θ spread over the circle."""
+        count = int(round(self.settings.seed_fraction * self.settings.ga.population))
+        if not points or count <= 0:
+            return None
+        per = max(1, count // len(points))
+        rows = []
+        for point in points:
+            thetas = wrap_deg(np.linspace(-180.0, 180.0, per, endpoint=False) + rng.uniform(0, 360.0 / per))
+            if self.settings.pose_space == "4dof":
+                rows.append(np.column_stack([np.full((per, 3), point), thetas]))
+            else:  # untilted: quaternion (cos θ/2, 0, 0, sin θ/2), ε0 ≥ 0 for |θ| ≤ 180°
+                half = np.radians(thetas) / 2.0
+                rows.append(np.column_stack([np.full((per, 3), point), np.zeros((per, 2)), np.sin(half)]))
+        return np.vstack(rows)
+
+    def _search(self, features, rng: np.random.Generator, search: GeneticSearch, initial: np.ndarray | None):
         """GA, then refinement: (pose, scale, refinement iterations, GA result, outline chamfer px, NCC)."""
         to_matrix = self._to_matrix
-        initial = None
-        if self.settings.seed_from_blob:
-            point = self.blob_position(features)
-            count = int(round(self.settings.seed_fraction * self.settings.ga.population))
-            if point is not None and count > 0:
-                thetas = wrap_deg(np.linspace(-180.0, 180.0, count, endpoint=False) + rng.uniform(0, 360.0 / count))
-                if self.settings.pose_space == "4dof":
-                    initial = np.column_stack([np.full((count, 3), point), thetas])
-                else:  # untilted: quaternion (cos θ/2, 0, 0, sin θ/2), ε0 ≥ 0 for |θ| ≤ 180°
-                    half = np.radians(thetas) / 2.0
-                    initial = np.column_stack([np.full((count, 3), point), np.zeros((count, 2)), np.sin(half)])
-        ga = self.search.run(lambda p: self.ga_scorer.hue_fitness(to_matrix(p), features), rng, initial=initial)
+        ga = search.run(lambda p: self.ga_scorer.hue_fitness(to_matrix(p), features), rng, initial=initial)
         pose = self._ga_pose_to_4dof(ga.best)
         pose[3] = wrap_deg(pose[3])
         scale, iterations, photometric = 1.0, 0, None
@@ -261,32 +303,12 @@ class Recognizer:
         return (pose, scale, iterations, ga, float(self.scorer.outline_distance(T, features)[0]),
                 float(self.final_scorer.photometric_score(T, features)[0]))
 
-    def recognize(self, left_bgr: np.ndarray, right_bgr: np.ndarray, seed: int = 0) -> Recognition:
-        left_bgr = self._check(left_bgr, "left", self._expected_sizes[0])
-        right_bgr = self._check(right_bgr, "right", self._expected_sizes[1])
-        start = time.perf_counter()
-        features = (self.scorer.features(left_bgr), self.scorer.features(right_bgr))
-        pose, scale, iterations, ga, outline_px, ncc = self._search(features, np.random.default_rng(seed))
-        attempts = 1
-        rs = self.settings.refine
-        if rs.enabled and (outline_px > self.settings.retry_outline_px or ncc < self.settings.retry_photometric):
-            # The outline or the colours do not fit well: the GA may have ended
-            # in a wrong basin (a dark 100 lx scene, now and then; a square
-            # cloth turned by 90°), or the item is not there, or it is a plain
-            # cloth (NCC ≈ 0.7 even at the true pose).  One more independent
-            # run; the better fit (NCC − weight · chamfer) wins.
-            first = (pose, scale, iterations, ga, outline_px, ncc)
-            second = self._search(features, np.random.default_rng([seed, 1]))
-            merits = [c[5] - rs.final_outline_weight * c[4] for c in (first, second)]
-            best = second if merits[1] > merits[0] else first
-            pose, scale, _, ga, outline_px, _ = best
-            attempts = 2
-            iterations = first[2] + second[2]
+    def _decide(self, features, pose: np.ndarray, scale: float, outline_px: float) -> dict:
+        """The found decision at a final pose with all dots (see FoundCriterion)."""
         variables = np.array([[pose[0], pose[1], pose[2], pose[3], 1.0]])
         T = scaled_matrices(variables, pose[2] / scale)[0]
         fitness, matched = self.scorer.hue_fitness(T, features, details=True)
         photometric = float(self.scorer.photometric_score(T, features)[0])
-        elapsed_ms = (time.perf_counter() - start) * 1000.0
         normalized = float(fitness[0]) / self.scorer.max_fitness
         worse_matched = float(matched[:, 0].min())
         crit = self.settings.found
@@ -297,14 +319,58 @@ class Recognizer:
             and photometric + normalized >= crit.min_combined
             and outline_px <= crit.max_outline_px
         )
+        return {"found": bool(found), "fitness": float(fitness[0]), "normalized": normalized,
+                "matched": worse_matched, "photometric": photometric}
+
+    def recognize(self, left_bgr: np.ndarray, right_bgr: np.ndarray, seed: int = 0) -> Recognition:
+        left_bgr = self._check(left_bgr, "left", self._expected_sizes[0])
+        right_bgr = self._check(right_bgr, "right", self._expected_sizes[1])
+        start = time.perf_counter()
+        features = self.scorer.features(left_bgr, right_bgr)
+        s, rs = self.settings, self.settings.refine
+        regions = self.candidate_regions(features) if s.seed_from_blob else []
+        # Every candidate region in turn (the most plausible first) until one
+        # holds this item; the whole box when there is none.
+        plan = [(point, self._search_box(point)) for point in regions] or [(None, self.search)]
+        best, attempts, iterations = None, 0, 0
+        for point, search in plan:
+            rng = np.random.default_rng([seed, attempts])
+            initial = None if point is None else self._seeds([point], rng)
+            fit = self._search(features, rng, search, initial)
+            verdict = self._decide(features, fit[0], fit[1], fit[4])
+            attempts += 1
+            iterations += fit[2]
+            merit = fit[5] - rs.final_outline_weight * fit[4]
+            if best is None or verdict["found"] > best[1]["found"] or (
+                    verdict["found"] == best[1]["found"] and merit > best[2]):
+                best = (fit, verdict, merit)
+            if verdict["found"]:
+                break
+        fit, verdict, _ = best
+        if rs.enabled and not verdict["found"] and (fit[4] > s.retry_outline_px or fit[5] < s.retry_photometric):
+            # The outline or the colours do not fit well: the GA may have ended
+            # in a wrong basin (a dark 100 lx scene, now and then; a square
+            # cloth turned by 90°), or the item is not there.  One more
+            # independent run over the whole box, seeded at every region; the
+            # better fit (NCC − weight · chamfer) wins.
+            rng = np.random.default_rng([seed, attempts])
+            second = self._search(features, rng, self.search, self._seeds(regions, rng))
+            second_verdict = self._decide(features, second[0], second[1], second[4])
+            attempts += 1
+            iterations += second[2]
+            merit = second[5] - rs.final_outline_weight * second[4]
+            if second_verdict["found"] or merit > best[2]:
+                fit, verdict = second, second_verdict
+        pose, scale, _, ga, outline_px, _ = fit
+        elapsed_ms = (time.perf_counter() - start) * 1000.0
         # s = (D − t) / (D − t_nominal): the thickness the scale implies.
         D = self.model.belt_distance_mm
         thickness = D - scale * (D - self.model.nominal_thickness_mm)
         return Recognition(
             x_mm=float(pose[0]), y_mm=float(pose[1]), z_mm=float(pose[2]), theta_deg=float(wrap_deg(pose[3])),
-            fitness=float(fitness[0]), found=bool(found), elapsed_ms=elapsed_ms, generations=ga.generations,
-            normalized_fitness=normalized, matched_fraction=worse_matched, photometric_score=photometric,
-            scale=scale, thickness_mm=float(thickness), ga_pose=[float(v) for v in ga.best],
-            ga_fitness=float(ga.best_fitness), refine_iterations=iterations, outline_distance_px=outline_px,
-            attempts=attempts,
+            fitness=verdict["fitness"], found=verdict["found"], elapsed_ms=elapsed_ms, generations=ga.generations,
+            normalized_fitness=verdict["normalized"], matched_fraction=verdict["matched"],
+            photometric_score=verdict["photometric"], scale=scale, thickness_mm=float(thickness),
+            ga_pose=[float(v) for v in ga.best], ga_fitness=float(ga.best_fitness), refine_iterations=iterations,
+            outline_distance_px=outline_px, attempts=attempts,
         )

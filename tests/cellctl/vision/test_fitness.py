@@ -27,7 +27,7 @@ def scene(cameras, model_camera):
 def test_fitness_peaks_at_the_true_pose(scene):
     model, left, right, images, truth = scene
     scorer = StereoScorer(model, left, right)
-    features = tuple(scorer.features(image) for image in images)
+    features = scorer.features(*images)
     offsets = np.array([[0, 0, 0, 0], [8, 0, 0, 0], [0, -8, 0, 0], [0, 0, 40, 0], [0, 0, 0, 10], [30, 30, 0, 90]])
     fitness = scorer.hue_fitness(pose4_to_matrix(truth + offsets), features)
     assert np.argmax(fitness) == 0
@@ -50,7 +50,7 @@ def test_votes_of_eqs_6_and_7_one_case_at_a_time(scene):
     assert vis_l.all() and vis_r.all()  # all dots in view, so every dot votes
 
     # All belt: S_in dots lie on the background (-0.005 each, Eq. 6 case B), S_out dots +0.1 (Eq. 7 case C).
-    belt = scorer.features(_uniform(BELT_BGR))
+    belt = scorer.features(_uniform(BELT_BGR), _uniform(BELT_BGR))[0]
     f_belt = scorer.hue_fitness(T, (belt, belt))[0]
     import cv2
 
@@ -63,7 +63,7 @@ def test_votes_of_eqs_6_and_7_one_case_at_a_time(scene):
     assert f_belt == pytest.approx(expected)
 
     # All one non-belt hue (pure blue): matching S_in dots +2 (case A), S_out dots -0.5 (case D), others 0.
-    blue = scorer.features(_uniform((255, 0, 0)))
+    blue = scorer.features(_uniform((255, 0, 0)), _uniform((255, 0, 0)))[0]
     blue_hue = 240.0
     d = np.abs(model.inner.hue_deg - blue_hue) % 360
     matches_blue = model.inner.chromatic & (np.minimum(d, 360 - d) <= 30)
@@ -75,8 +75,8 @@ def test_eq5_averages_the_two_cameras(scene):
     model, left, right, images, truth = scene
     scorer = StereoScorer(model, left, right)
     T = pose4_to_matrix(truth[None])
-    real = tuple(scorer.features(image) for image in images)
-    belt = scorer.features(_uniform(BELT_BGR))
+    real = scorer.features(*images)
+    belt = scorer.features(_uniform(BELT_BGR), _uniform(BELT_BGR))[0]
     both = scorer.hue_fitness(T, real)[0]
     # F = (F_L + F_R) / 2 where F_L uses the left camera's projection: check against per-camera halves.
     mixed = scorer.hue_fitness(T, (real[0], belt))[0] + scorer.hue_fitness(T, (belt, real[1]))[0]
@@ -88,7 +88,7 @@ def test_eq5_averages_the_two_cameras(scene):
 def test_dots_outside_the_images_vote_nothing(scene):
     model, left, right, images, truth = scene
     scorer = StereoScorer(model, left, right)
-    features = tuple(scorer.features(image) for image in images)
+    features = scorer.features(*images)
     far_away = pose4_to_matrix([[5000.0, 0.0, 685.0, 0.0]])
     assert scorer.hue_fitness(far_away, features)[0] == 0.0
     assert scorer.photometric_score(far_away, features)[0] == pytest.approx(0.0, abs=1e-6)

@@ -47,14 +47,14 @@ def test_outline_chamfer_is_smallest_at_the_true_pose_not_its_turns(cameras, pla
 
     case, model, truth = plain_red
     scorer = StereoScorer(model, PinholeCamera.from_config(cameras.left), PinholeCamera.from_config(cameras.right))
-    features = (scorer.features(case.left), scorer.features(case.right))
+    features = scorer.features(case.left, case.right)
     offsets = np.array([[0, 0, 0, 0], [0, 0, 0, 180], [0, 0, 0, 90], [4, 0, 0, 0], [0, -4, 0, 0], [0, 0, 0, 3]])
     distance = scorer.outline_distance(pose4_to_matrix(truth + offsets), features)
     assert np.argmin(distance) == 0
     assert distance[0] < 2.0 < distance[2]
     # The bare belt: no boundary near the outline at all, every point is capped.
     belt = np.full_like(case.left, np.array(model.background_bgr, dtype=np.uint8))
-    bare = scorer.outline_distance(pose4_to_matrix(truth[None]), (scorer.features(belt), scorer.features(belt)))
+    bare = scorer.outline_distance(pose4_to_matrix(truth[None]), scorer.features(belt, belt))
     assert bare[0] == pytest.approx(scorer.constants.outline_truncation_px)
 
 
@@ -64,7 +64,7 @@ def test_photometric_score_stays_within_minus_one_and_one_off_the_image(cameras,
 
     case, model, truth = plain_red
     scorer = StereoScorer(model, PinholeCamera.from_config(cameras.left), PinholeCamera.from_config(cameras.right))
-    features = (scorer.features(case.left), scorer.features(case.right))
+    features = scorer.features(case.left, case.right)
     poses = truth + np.array([[0, dy, dz, 0] for dy in np.linspace(-300, 300, 25) for dz in (-100, 0, 165)])
     scores = scorer.photometric_score(pose4_to_matrix(poses), features)
     assert np.all(np.abs(scores) <= 1.0) and scores.max() > 0.5

@@ -66,10 +66,9 @@ def test_six_dof_search_finds_the_flat_cloth_too(cameras, rendered_case):
     assert result.found and np.all(_error(result, truth) < [3.0, 3.0, 6.0, 2.0]), (result, truth)
 
 
-def test_blob_hint_lies_near_the_cloth_and_is_absent_on_an_empty_belt(recognizer, rendered_case):
+def test_candidate_region_lies_near_the_cloth_and_there_is_none_on_an_empty_belt(recognizer, rendered_case):
     case, truth, empty = rendered_case["case"], rendered_case["truth"], rendered_case["empty"]
-    features = tuple(recognizer.scorer.features(image) for image in (case.left, case.right))
-    point = recognizer.blob_position(features)
-    assert point is not None and np.hypot(*(point[:2] - truth[:2])) < 15 and abs(point[2] - truth[2]) < 30
-    empty_features = tuple(recognizer.scorer.features(image) for image in (empty.left, empty.right))
-    assert recognizer.blob_position(empty_features) is None
+    regions = recognizer.candidate_regions(recognizer.scorer.features(case.left, case.right))
+    assert len(regions) == 1
+    assert np.hypot(*(regions[0][:2] - truth[:2])) < 15 and abs(regions[0][2] - truth[2]) < 30
+    assert recognizer.candidate_regions(recognizer.scorer.features(empty.left, empty.right)) == []
