@@ -1,14 +1,14 @@
-"""How far the suction pads tip while carrying, before and after the level-carry fix.
+"""How far the suction pads tip while carrying: the old planner against `MotionArm`.
 
-The 500-item soak of 1d004d5 flagged 44 items that fell off the cups during
-the carry.  `MotionArm` had solved the observation posture near wherever the
-arm stood when the daemon started; the PA-10 is redundant, so that posture
-drifted with the start pose, and joint-space carries from a drifted posture
-tip the pads.  This bench plans (nothing moves) the carries of the cycle,
+A cloth held by the cups peels off when they tip (the simulated cups let go
+past about 15°).  Solved near wherever the arm stands, the observation
+posture of the redundant PA-10 drifts with the start pose, and joint-space
+carries from a drifted posture tip the pads (docs/reliability.md, "History",
+tells which soak showed it).  This bench plans (nothing moves) the carries of the cycle,
 from picks at three headings to every box of the rack, for many start poses:
 
 * old: observation posture IK-seeded from the start pose, each carry one
-  joint move to the IK goal nearest the lift (what 1d004d5 did); start poses
+  joint move to the IK goal nearest the lift (the planner before the level carries); start poses
   part-way back from each box (where a box change or a SIGKILL leaves the
   arm) and random ones in the joint ranges;
 * new: `MotionArm` as it is (taught observation posture, carries planned
@@ -132,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
         "",
         "The carries of the cycle (lift of a pick at θ = −15°, 0°, +15° → 250 mm above each of the 12",
         "boxes) planned the old way (observation posture IK-seeded from a random start pose, one joint",
-        "move to the IK goal nearest the lift: 1d004d5) and the new way (`MotionArm`: the taught",
+        "move to the IK goal nearest the lift, as before the level carries) and the new way (`MotionArm`: the taught",
         f"observation posture, carries within `cycle.max_carry_tilt_deg` = {cycle.max_carry_tilt_deg:g}°).  The",
         f"simulated cups let go past about {CUPS_LET_GO_DEG:g}°.",
         "",
@@ -185,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
         q_observation = kin.ik(chain_arm.observation_hand_pose(), near=q_drop, tool="hand").joints_rad
     lines += ["",
               "An idealised replay: in the soak the 12th item's heading varies and SIGKILLs restart daemons",
-              "elsewhere, so the drift differs; its falls came in box sets 5, 6 and 15-20 (docs/reliability.md).  The",
+              "elsewhere, so the drift differs (the soak's falls: docs/reliability.md, History).  The",
               "new planner's observation posture is the taught one whatever the start pose (first table).", ""]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines) + "\n")

@@ -1,6 +1,6 @@
 """Ledger crash safety, exhaustive: SIGKILL the daemon at EVERY ledger write
 N = 1..W of a daemon's life with one (or two) items, before and after COMMIT
--> the section "## Ledger crash safety" at the end of docs/reliability.md.
+-> the section "## Ledger crash safety" of docs/reliability.md.
 
     .venv/bin/python bench/ledger_crash.py [--items 1|2] [--speed 2] [--when before,after]
                                            [--first 1] [--last W] [--out DIR] [--no-doc]
@@ -27,6 +27,7 @@ import argparse
 import json
 import os
 import platform
+import subprocess
 import sys
 import tempfile
 import time
@@ -186,15 +187,17 @@ def render(rows: list[dict[str, Any]], meta: dict[str, Any]) -> str:
     lines = [
         HEADING,
         "",
-        f"Written by `{meta['command']}` on {meta['host']} ({meta['machine']}, Python {meta['python']}), "
+        f"Written by `{meta['command']}`{_at_commit(meta)} on {meta['host']} ({meta['machine']}, "
+        f"Python {meta['python']}), "
         f"{meta['date']}; load average {meta['load']} on {meta['cpus']} cores shared with other work. "
         f"Plant speed K = {meta['speed']}; {meta['items']} item(s) per life (cloth No.1); "
         f"W = {meta['writes']} writes in the traced life; real time {meta['real_s']:.0f} s"
         + (f"; rows of {meta['merged']}" if meta.get("merged") else "") + ".",
         "",
-        "Issue 7: the daemon (the whole cell, `cellctl daemon` on `cellctl sim serve`) is SIGKILLed at its "
+        "The daemon (the whole cell, `cellctl daemon` on `cellctl sim serve`) is SIGKILLed at its "
         "N-th ledger write, for every N = 1..W of its life and both before COMMIT (the statements ran) and "
-        "right after it (the hook in `Ledger._write()`, `CELLCTL_TEST_HOOKS=1 CELLCTL_LEDGER_KILL_AT=N:before|after`). "
+        "right after it (`CELLCTL_LEDGER_KILL_AT=N:before|after`: the daemon runs under "
+        "`tests/cellctl/ledger/kill_hook.py`, an observer of the ledger's write transactions). "
         "A daemon's life on an existing ledger: the session row, `recover()`, the transitions of Reset and "
         "Start, then the item's writes; the schema migrations of a new file are killed on new files of their "
         "own. After each kill the daemon is restarted (its start-up runs `recover()`; the restart already "
@@ -278,10 +281,52 @@ def render(rows: list[dict[str, Any]], meta: dict[str, Any]) -> str:
 
 
 def write_doc(section: str) -> None:
-    """Replace the section (the file's last one) or append it; the sections above are another bench's."""
+    """Replace this section (from its heading to the next ``## `` heading) or append it;
+    the other sections are written by hand or by another bench and kept."""
     text = DOC.read_text() if DOC.exists() else ""
-    head = text.partition(HEADING)[0].rstrip()
-    DOC.write_text((head + "\n\n" if head else "") + section)
+    head, found, rest = text.partition(HEADING + "\n")
+    if not found:
+        DOC.write_text((text.rstrip() + "\n\n" if text.strip() else "") + section)
+        return
+    after = rest.find("\n## ")
+    tail = rest[after + 1:] if after >= 0 else ""
+    DOC.write_text(head + section.rstrip("\n") + "\n" + ("\n" + tail if tail else ""))
+
+
+def quoted_command(argv: list[str]) -> str:
+    """The command line anyone can run from the repository: the run's folder left out
+    (it changes no figure), an earlier run's file named by its role."""
+    words, skip = [".venv/bin/python", "bench/ledger_crash.py"], False
+    for index, word in enumerate(argv):
+        if skip:
+            skip = False
+            continue
+        if word == "--out":
+            skip = True
+        elif word.startswith("--out="):
+            continue
+        elif word == "--merge":
+            words += ["--merge", "EARLIER/ledger_crash.json"]
+            skip = True
+        else:
+            words.append(word)
+    return " ".join(words)
+
+
+def _at_commit(meta: dict[str, Any]) -> str:
+    return f" at commit {meta['commit']}" if meta.get("commit") else ""
+
+
+def _commit() -> str:
+    """The short hash of HEAD, "+changes" when the tracked files differ from it."""
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True,
+                              check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT,
+                               capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return ""
+    return head + ("+changes" if dirty else "")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -369,7 +414,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         cell.close()
     meta = {
-        "command": "bench/ledger_crash.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+        "command": quoted_command(list(argv if argv is not None else sys.argv[1:])), "commit": _commit(),
         "host": platform.node(), "machine": platform.machine(), "python": platform.python_version(),
         "date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
         "load": " / ".join(f"{v:.1f}" for v in os.getloadavg()), "cpus": os.cpu_count(),
@@ -381,7 +426,7 @@ def main(argv: list[str] | None = None) -> int:
         kept = [r for r in earlier["rows"] if r.get("fresh_file") or int(r["point"].split(":")[0]) < args.first]
         rows[:0] = [r for r in kept if not (r.get("fresh_file") and args.first == 1)]
         meta["deviated"] = earlier.get("deviated", []) + meta["deviated"]
-        meta["merged"] = f"N < {args.first} and the fresh files from {args.merge} (an earlier run, same harness)"
+        meta["merged"] = f"N < {args.first} and the fresh files from an earlier run of the same harness"
     (folder / "ledger_crash.json").write_text(json.dumps({"life": life, "rows": rows, "meta": meta}, indent=1))
     section = render(rows, meta)
     (folder / "ledger_crash.md").write_text(section)

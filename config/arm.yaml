@@ -38,7 +38,7 @@ workspace:
     - {name: conveyor frame, min_mm: [-960, -1700, -900], max_mm: [-440, 700, -185]}
     - {name: camera mast, min_mm: [-1000, -960, -180], max_mm: [-940, -840, 900]}
     # The rack as one solid block up to its top (z = -260): items are dropped from above.
-    # Rows moved to y = 370 + 230*row (the shared 600 + 230*row puts row 2 out of reach).
+    # Box rows at y = 370 + 230*row (cell.sim.yaml cycle.boxes); at y = 600 + 230*row row 2 is out of reach.
     - {name: box rack, min_mm: [-335, 260, -900], max_mm: [345, 940, -260]}
 cartesian:
   speed_max_mm_s: 500.0

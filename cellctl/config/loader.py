@@ -30,7 +30,7 @@ def _key_path(loc: tuple) -> str:
             parts.append(f"[{item}]")
         else:
             text = str(item)
-            # A key with a line break (found by tests/fuzz) would split the one-line error.
+            # A key with a line break would split the one-line error: such a key is shown as its repr.
             parts.append(("." if parts else "") + (text if text.isprintable() else repr(text)))
     return "".join(parts) or "(top level)"
 
