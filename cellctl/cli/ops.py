@@ -25,7 +25,13 @@ from rich.table import Table
 from rich.markup import escape
 
 from cellctl.cli.common import console, emit_json, err_console
-from cellctl.daemon.client import CommandFailedError, ControlClient, socket_path
+from cellctl.daemon.client import (
+    CommandFailedError,
+    ControlClient,
+    DaemonUnavailableError,
+    socket_path,
+    stop_socket_path,
+)
 from cellctl.daemon.protocol import ITEM_PATTERN, MAX_NOTE_CHARS
 from cellctl.errors import InputError
 
@@ -341,8 +347,17 @@ def estop(
 ) -> None:
     """Emergency stop through the controller (Abort). Allowed to every cellctl-view member.
 
-    The hardware E-stop chain is the real safety function; this is a software stop."""
-    _send({"cmd": "estop"}, socket, json_out=json_out, timeout_s=timeout_s, no_wait=False, what="E-stop")
+    The hardware E-stop chain is the real safety function; this is a software stop.
+    When the control socket cannot take it (busy, or no answer), it goes through
+    the daemon's stop socket beside it, which takes stop requests only."""
+    try:
+        _send({"cmd": "estop"}, socket, json_out=json_out, timeout_s=timeout_s, no_wait=False, what="E-stop")
+    except DaemonUnavailableError as err:
+        reserved = stop_socket_path(socket_path(socket))
+        if not reserved.exists():
+            raise
+        err_console.print(f"E-stop: {err}; sending it through the stop socket {reserved}")
+        _send({"cmd": "estop"}, str(reserved), json_out=json_out, timeout_s=timeout_s, no_wait=False, what="E-stop")
 
 
 def io(
