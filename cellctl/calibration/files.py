@@ -1,0 +1,154 @@
+"""The calibration commands' input files and their output ``cameras.yaml``.
+
+Every file's size is checked before it is read, a malformed line names its
+line number, and OUT.yaml is written to a temporary file in the same folder
+and renamed over the target only when it is complete and validates as a
+``cameras.yaml`` — a failed command never leaves one behind.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from cellctl.config.cameras import CamerasConfig, load_cameras
+from cellctl.errors import ConfigError, InputError
+
+MAX_PAIRS_FILE_BYTES = 8 * 1024 * 1024
+MAX_PAIRS = 2000
+MAX_SMALL_FILE_BYTES = 1024 * 1024   # cameras.yaml, the flange-to-hand matrix
+_RIGID_TOL = 1e-4
+
+
+@dataclass(frozen=True)
+class PairEntry:
+    label: str                       # "line N" of the pairs file
+    left: Path
+    right: Path
+    T_base_flange: np.ndarray | None
+
+
+def _check_size(path: Path, limit: int, what: str, error: type[Exception]) -> None:
+    try:
+        size = path.stat().st_size
+    except FileNotFoundError as err:
+        raise error(f"{what} {path}: file not found") from err
+    except OSError as err:
+        raise error(f"{what} {path}: cannot read ({err.strerror or err})") from err
+    if not path.is_file():
+        raise error(f"{what} {path}: not a regular file")
+    if size > limit:
+        raise error(f"{what} {path}: {size} bytes, more than the {limit} this reads")
+
+
+def load_cameras_bounded(path: str | Path) -> CamerasConfig:
+    path = Path(path)
+    _check_size(path, MAX_SMALL_FILE_BYTES, "cameras file", ConfigError)
+    return load_cameras(path)
+
+
+def rigid_matrix(value, what: str) -> np.ndarray:
+    """A 4×4 rigid transform from nested lists; InputError says what is wrong."""
+    try:
+        T = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise InputError(f"{what}: not a 4x4 matrix of numbers") from err
+    if T.shape != (4, 4):
+        raise InputError(f"{what}: must be 4x4, got shape {list(T.shape)}")
+    if not np.all(np.isfinite(T)):
+        raise InputError(f"{what}: must hold finite numbers")
+    if not np.allclose(T[3], [0, 0, 0, 1]):
+        raise InputError(f"{what}: last row must be [0, 0, 0, 1]")
+    R = T[:3, :3]
+    if not np.allclose(R @ R.T, np.eye(3), atol=_RIGID_TOL) or np.linalg.det(R) < 0:
+        raise InputError(f"{what}: rotation is not orthonormal")
+    return T
+
+
+def _resolve(name: str, base: Path) -> Path:
+    """A relative image path is looked up next to the pairs file first, then from the working directory."""
+    path = Path(name)
+    if path.is_absolute() or not (base / path).exists():
+        return path
+    return base / path
+
+
+def read_pairs(path: str | Path, *, with_flange: bool) -> list[PairEntry]:
+    """The lines of PAIRS.jsonl: ``{"left", "right"}`` and, for hand–eye,
+    ``"T_base_flange"``; the first malformed line is an InputError naming it."""
+    path = Path(path)
+    _check_size(path, MAX_PAIRS_FILE_BYTES, "pairs file", InputError)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as err:
+        raise InputError(f"pairs file {path}: cannot read ({err})") from err
+    entries: list[PairEntry] = []
+    for number, line in enumerate(text.splitlines(), start=1):
+        if not line.strip():
+            continue
+        where = f"pairs file {path} line {number}"
+        if len(entries) >= MAX_PAIRS:
+            raise InputError(f"{where}: more than {MAX_PAIRS} pairs")
+        try:
+            entry = json.loads(line)
+        except (json.JSONDecodeError, RecursionError) as err:
+            raise InputError(f"{where}: not valid JSON ({getattr(err, 'msg', type(err).__name__)})") from err
+        if not isinstance(entry, dict):
+            raise InputError(f"{where}: expected a JSON object")
+        missing = [key for key in ("left", "right") if not isinstance(entry.get(key), str) or not entry[key]]
+        if missing:
+            raise InputError(f"{where}: missing or non-string key(s) {', '.join(missing)}")
+        T = None
+        if with_flange:
+            if "T_base_flange" not in entry:
+                raise InputError(f"{where}: missing key T_base_flange")
+            T = rigid_matrix(entry["T_base_flange"], f"{where}: T_base_flange")
+        entries.append(PairEntry(f"line {number}", _resolve(entry["left"], path.parent),
+                                 _resolve(entry["right"], path.parent), T))
+    if not entries:
+        raise InputError(f"pairs file {path}: no pairs in it")
+    return entries
+
+
+def read_flange_to_hand(path: str | Path | None) -> np.ndarray:
+    """The pose of Σ_H in the flange frame from a JSON file (one 4×4 matrix); identity when None."""
+    if path is None:
+        return np.eye(4)
+    path = Path(path)
+    _check_size(path, MAX_SMALL_FILE_BYTES, "flange-to-hand file", InputError)
+    try:
+        value = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as err:
+        raise InputError(f"flange-to-hand file {path}: cannot read ({err})") from err
+    except (json.JSONDecodeError, RecursionError) as err:
+        raise InputError(f"flange-to-hand file {path}: not valid JSON ({getattr(err, 'msg', type(err).__name__)})") from err
+    return rigid_matrix(value, f"flange-to-hand file {path}")
+
+
+def write_cameras(path: str | Path, cams: CamerasConfig, header: str) -> None:
+    """Write ``cams`` as a complete cameras.yaml, atomically (temporary file, then rename)."""
+    path = Path(path)
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir():
+        raise InputError(f"--out {path}: folder {folder} does not exist")
+    text = "".join(f"# {line}\n" for line in header.splitlines())
+    text += yaml.safe_dump(cams.model_dump(), sort_keys=False, default_flow_style=None, width=200)
+    CamerasConfig.model_validate(yaml.safe_load(text))  # what is written reads back as written
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+    except OSError as err:
+        raise InputError(f"--out {path}: cannot write ({err.strerror or err})") from err
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as handle:
+            handle.write(text)
+        os.chmod(tmp, 0o644)  # mkstemp makes it owner-only; cameras.yaml is read by the daemon's user too
+        os.replace(tmp, path)
+    except OSError as err:
+        Path(tmp).unlink(missing_ok=True)
+        raise InputError(f"--out {path}: cannot write ({err.strerror or err})") from err

@@ -1,0 +1,223 @@
+"""Calibration commands of the contract (``shared/spec/calibration-contract.md``):
+
+``cellctl calibrate stereo`` (both hand cameras' intrinsics and their relative
+pose) and ``cellctl calibrate hand-eye`` (the pair's pose on the hand), from
+images of a ChArUco board.  With ``--json`` the last stdout line is one JSON
+object and the human report goes to stderr.  Bad input raises
+InputError/ConfigError, which ``cellctl.cli.main`` prints as one line with exit
+code 2; OUT.yaml is written only when the command succeeds.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from cellctl.cli.common import console, emit_json, err_console
+from cellctl.errors import InputError
+
+calibrate_app = typer.Typer(help="Calibrate the hand cameras from images of a ChArUco board.",
+                            no_args_is_help=True)
+
+_BOARD = typer.Option(..., "--board", help="board.yaml (ChArUco board of the calibration contract).")
+_CAMERAS = typer.Option(..., "--cameras", help="cameras.yaml to start from.")
+_OUT = typer.Option(..., "--out", help="cameras.yaml to write (only on success).")
+_JSON = typer.Option(False, "--json", help="Last stdout line: one JSON object.")
+_COVERAGE = typer.Option(None, "--coverage", help="Write a PNG of where the corners fell in each image.")
+
+
+def _rounded(values, digits: int = 6) -> list:
+    import numpy as np
+
+    return np.round(np.asarray(values, float), digits).tolist()
+
+
+def _views_table(title: str, labels: list[str], left_rms, right_rms, dropped) -> None:
+    from rich.table import Table
+
+    out = err_console if _JSON_MODE[0] else console
+    table = Table(title=title)
+    for column in ("pair", "left RMS px", "right RMS px"):
+        table.add_column(column, justify="right")
+    for label, l_rms, r_rms in zip(labels, left_rms, right_rms):
+        table.add_row(label, f"{l_rms:.3f}", f"{r_rms:.3f}")
+    out.print(table)
+    for item in dropped.items:
+        out.print(f"dropped {item.label}: {item.reason}")
+
+
+_JSON_MODE = [False]
+
+
+def _say(text: str) -> None:
+    (err_console if _JSON_MODE[0] else console).print(text, markup=False, soft_wrap=True)
+
+
+def _prepare(board: Path, pairs: Path, cameras: Path, with_flange: bool):
+    from cellctl.calibration.board import load_board
+    from cellctl.calibration.detection import BoardDetector
+    from cellctl.calibration.files import load_cameras_bounded, read_pairs
+    from cellctl.calibration.views import DropLog, detect_pairs
+
+    board_cfg = load_board(board)
+    cams = load_cameras_bounded(cameras)
+    entries = read_pairs(pairs, with_flange=with_flange)
+    dropped = DropLog()
+    found = detect_pairs(entries, BoardDetector(board_cfg), cams, dropped)
+    return board_cfg, cams, entries, found, dropped
+
+
+def _coverage(cams, found, T_L_board, T_R_board):
+    from cellctl.calibration.report import camera_warnings
+
+    figures, warnings = {}, []
+    for name, camera, detections, poses in (("left", cams.left, [p.left for p in found], T_L_board),
+                                            ("right", cams.right, [p.right for p in found], T_R_board)):
+        figures[name], more = camera_warnings(name, detections, tuple(camera.image_size), list(poses))
+        warnings += more
+    return figures, warnings
+
+
+def _write_coverage(path: Optional[Path], cams, found) -> None:
+    if path is None:
+        return
+    import cv2
+
+    from cellctl.calibration.report import coverage_picture
+
+    picture = coverage_picture([("left", tuple(cams.left.image_size), [p.left for p in found]),
+                                ("right", tuple(cams.right.image_size), [p.right for p in found])])
+    try:
+        ok = cv2.imwrite(str(path), picture)
+    except cv2.error as err:
+        raise InputError(f"--coverage {path}: cannot write the picture ({str(err).strip().splitlines()[-1]})") from err
+    if not ok:
+        raise InputError(f"--coverage {path}: cannot write the picture (unknown extension or folder missing)")
+
+
+def _header(command: str, pairs: Path, used: int, rms: float) -> str:
+    when = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    return f"Written by 'cellctl calibrate {command}' from {pairs} ({used} pairs, RMS {rms:.3f} px), {when}."
+
+
+@calibrate_app.command("stereo")
+def stereo(
+    board: Path = _BOARD,
+    pairs: Path = typer.Option(..., "--pairs", help='JSONL, one {"left", "right"} per line.'),
+    cameras: Path = _CAMERAS,
+    out: Path = _OUT,
+    json_out: bool = _JSON,
+    coverage: Optional[Path] = _COVERAGE,
+) -> None:
+    """Both cameras' K and dist and the right camera's pose relative to the left."""
+    import numpy as np
+
+    from cellctl.calibration.files import write_cameras
+    from cellctl.calibration.geometry import INTRINSIC_NAMES
+    from cellctl.calibration.stereo import calibrate_stereo
+
+    _JSON_MODE[0] = json_out
+    _, cams, entries, found, dropped = _prepare(board, pairs, cameras, with_flange=False)
+    result = calibrate_stereo(found, cams, dropped, len(entries))
+    sol = result.solution
+    T_R_board = [sol.T_R_L @ T for T in sol.T_L_board]
+    figures, warnings = _coverage(cams, result.pairs, sol.T_L_board, T_R_board)
+    new = result.cameras(cams)
+    _write_coverage(coverage, cams, result.pairs)
+    write_cameras(out, new, _header("stereo", pairs, len(result.pairs), result.rms_px))
+
+    _views_table("stereo calibration: reprojection per pair", [p.label for p in result.pairs],
+                 result.left_view_rms, result.right_view_rms, dropped)
+    for name, intr, std in (("left", sol.intrinsics_left, sol.std_left), ("right", sol.intrinsics_right, sol.std_right)):
+        _say(f"{name}: fx {intr[0]:.2f} ± {std[0]:.2f}, fy {intr[1]:.2f} ± {std[1]:.2f}, "
+             f"cx {intr[2]:.2f} ± {std[2]:.2f}, cy {intr[3]:.2f} ± {std[3]:.2f} px; "
+             f"dist {', '.join(f'{v:.5f}' for v in intr[4:])}")
+    _say(f"RMS {result.rms_px:.3f} px (left {result.left_rms_px:.3f}, right {result.right_rms_px:.3f}); "
+         f"baseline {result.baseline_mm:.2f} mm; per-view rig spread {result.rig_rotation_spread_deg:.3f} deg, "
+         f"{result.rig_translation_spread_mm:.2f} mm; {len(result.pairs)} pairs used, {len(dropped)} dropped")
+    for warning in warnings:
+        _say(f"warning: {warning}")
+    _say(f"wrote {out}")
+    if json_out:
+        emit_json({
+            "rms_px": result.rms_px, "left_rms_px": result.left_rms_px, "right_rms_px": result.right_rms_px,
+            "pairs_used": len(result.pairs), "pairs_dropped": len(dropped), "baseline_mm": result.baseline_mm,
+            "dropped": [d.as_dict() for d in dropped.items],
+            "left": {"K": new.left.K, "dist": new.left.dist, "std": dict(zip(INTRINSIC_NAMES, _rounded(sol.std_left)))},
+            "right": {"K": new.right.K, "dist": new.right.dist,
+                      "std": dict(zip(INTRINSIC_NAMES, _rounded(sol.std_right)))},
+            "T_L_R": _rounded(result.T_L_R, 9),
+            "rig_rotation_spread_deg": result.rig_rotation_spread_deg,
+            "rig_translation_spread_mm": result.rig_translation_spread_mm,
+            "views": [{"pair": p.label, "left_rms_px": float(lr), "right_rms_px": float(rr)}
+                      for p, lr, rr in zip(result.pairs, result.left_view_rms, result.right_view_rms)],
+            "coverage": figures, "warnings": warnings, "out": str(out),
+            "rotation_std_deg": float(np.degrees(np.linalg.norm(sol.std_rig[:3]))),
+        })
+
+
+@calibrate_app.command("hand-eye")
+def hand_eye(
+    board: Path = _BOARD,
+    pairs: Path = typer.Option(..., "--pairs", help='JSONL, one {"left", "right", "T_base_flange"} per line.'),
+    cameras: Path = _CAMERAS,
+    out: Path = _OUT,
+    flange_to_hand: Optional[Path] = typer.Option(None, "--flange-to-hand",
+                                                  help="JSON 4x4: the pose of the hand frame in the flange frame."),
+    json_out: bool = _JSON,
+    coverage: Optional[Path] = _COVERAGE,
+) -> None:
+    """Both cameras' T_hand_cam (the pair kept rigid) and the board's pose in the base frame."""
+    import numpy as np
+
+    from cellctl.calibration.files import read_flange_to_hand, write_cameras
+    from cellctl.calibration.hand_eye import calibrate_hand_eye
+    from cellctl.calibration.report import hand_motion_warnings
+
+    _JSON_MODE[0] = json_out
+    T_flange_hand = read_flange_to_hand(flange_to_hand)
+    board_cfg, cams, entries, found, dropped = _prepare(board, pairs, cameras, with_flange=True)
+    centre_B = np.array([0.5 * board_cfg.squares_x * board_cfg.square_mm,
+                         0.5 * board_cfg.squares_y * board_cfg.square_mm, 0.0])
+    result = calibrate_hand_eye(found, cams, T_flange_hand, dropped, len(entries), centre_B)
+    sol = result.solution
+    T_R_L = np.linalg.inv(result.T_L_R)
+    # The intrinsics are held here: image coverage is reported, only the hand's motion is warned about.
+    figures, _ = _coverage(cams, result.pairs, result.T_L_board, [T_R_L @ T for T in result.T_L_board])
+    figures["hand"], warnings = hand_motion_warnings(result.T_base_hand)
+    new = result.cameras(cams)
+    _write_coverage(coverage, cams, result.pairs)
+    write_cameras(out, new, _header("hand-eye", pairs, len(result.pairs), result.rms_px))
+
+    _views_table("hand-eye calibration: reprojection per pair", [p.label for p in result.pairs],
+                 result.left_view_rms, result.right_view_rms, dropped)
+    t = sol.T_hand_L[:3, 3]
+    _say(f"T_hand_cam left: t = ({t[0]:.2f}, {t[1]:.2f}, {t[2]:.2f}) mm "
+         f"± ({', '.join(f'{v:.2f}' for v in sol.std_hand_L[3:])}) mm, rotation ± "
+         f"{np.degrees(np.linalg.norm(sol.std_hand_L[:3])):.4f} deg")
+    _say(f"RMS {result.rms_px:.3f} px (left {result.left_rms_px:.3f}, right {result.right_rms_px:.3f}); "
+         f"board pose spread {result.rotation_residual_deg:.3f} deg, {result.translation_residual_mm:.2f} mm; "
+         f"{len(result.pairs)} pairs used, {len(dropped)} dropped")
+    for warning in warnings:
+        _say(f"warning: {warning}")
+    _say(f"wrote {out}")
+    if json_out:
+        emit_json({
+            "rotation_residual_deg": result.rotation_residual_deg,
+            "translation_residual_mm": result.translation_residual_mm,
+            "pairs_used": len(result.pairs), "pairs_dropped": len(dropped),
+            "T_base_board": _rounded(sol.T_base_board, 9),
+            "dropped": [d.as_dict() for d in dropped.items],
+            "T_hand_cam_left": new.left.T_hand_cam, "T_hand_cam_right": new.right.T_hand_cam,
+            "rms_px": result.rms_px, "left_rms_px": result.left_rms_px, "right_rms_px": result.right_rms_px,
+            "views": [{"pair": p.label, "left_rms_px": float(lr), "right_rms_px": float(rr)}
+                      for p, lr, rr in zip(result.pairs, result.left_view_rms, result.right_view_rms)],
+            "coverage": figures, "warnings": warnings, "out": str(out),
+        })
+
+
+def register(app: typer.Typer) -> None:
+    app.add_typer(calibrate_app, name="calibrate")
