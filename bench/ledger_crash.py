@@ -27,7 +27,6 @@ import argparse
 import json
 import os
 import platform
-import subprocess
 import sys
 import tempfile
 import time
@@ -39,6 +38,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from bench.provenance import source_commit  # noqa: E402
 from cellctl.errors import CellError  # noqa: E402
 
 from tests.cellctl.daemon.test_ledger_crash import (  # noqa: E402
@@ -317,18 +317,6 @@ def _at_commit(meta: dict[str, Any]) -> str:
     return f" at commit {meta['commit']}" if meta.get("commit") else ""
 
 
-def _commit() -> str:
-    """The short hash of HEAD, "+changes" when the tracked files differ from it."""
-    try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True,
-                              check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT,
-                               capture_output=True, text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return ""
-    return head + ("+changes" if dirty else "")
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--items", type=int, choices=(1, 2), default=1)
@@ -414,7 +402,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         cell.close()
     meta = {
-        "command": quoted_command(list(argv if argv is not None else sys.argv[1:])), "commit": _commit(),
+        "command": quoted_command(list(argv if argv is not None else sys.argv[1:])), "commit": source_commit(),
         "host": platform.node(), "machine": platform.machine(), "python": platform.python_version(),
         "date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
         "load": " / ".join(f"{v:.1f}" for v in os.getloadavg()), "cpus": os.cpu_count(),
