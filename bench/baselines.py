@@ -3,10 +3,11 @@
 (c) :class:`CMASearch` — CMA-ES (the ``cma`` package) maximising the *same*
     fitness as the paper's GA (Eq. 5 on the GA's dot subset, same search box);
     the ``found`` decision is the recognizer's own criterion at the CMA pose.
-(d) :class:`FeatureBaseline` — SIFT keypoints of the model photo (the
-    template, its metric scale from the model camera at the nominal
-    thickness), matched in each hand image (ratio test), RANSAC PnP per
-    camera, the two poses fused by inlier count.
+(d) :class:`FeatureBaseline` — SIFT (or, with ``detector="orb"``, ORB and
+    Hamming matching: the plain OpenCV feature pipeline the speed bench
+    times) keypoints of the model photo (the template, its metric scale from
+    the model camera at the nominal thickness), matched in each hand image
+    (ratio test), RANSAC PnP per camera, the two poses fused by inlier count.
 
 Both return :class:`Estimate`.  Not production code: bench only.
 """
@@ -99,13 +100,19 @@ class CMASearch:
 
 
 class FeatureBaseline:
-    """SIFT + RANSAC PnP per hand camera against the model photo."""
+    """SIFT (or ORB) + RANSAC PnP per hand camera against the model photo."""
 
     def __init__(self, cameras, model: PhotoModel, photo_bgr: np.ndarray, min_inliers: int = 12,
-                 ratio: float = 0.75) -> None:
+                 ratio: float = 0.75, detector: str = "sift") -> None:
         self.min_inliers, self.ratio = min_inliers, ratio
-        self.sift = cv2.SIFT_create(nfeatures=1500)
-        self.matcher = cv2.BFMatcher(cv2.NORM_L2)
+        if detector == "orb":
+            self.detector = cv2.ORB_create(nfeatures=1500)
+            self.matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
+        elif detector == "sift":
+            self.detector = cv2.SIFT_create(nfeatures=1500)
+            self.matcher = cv2.BFMatcher(cv2.NORM_L2)
+        else:
+            raise ValueError(f"detector must be 'sift' or 'orb', got {detector!r}")
         model_camera = PinholeCamera.from_config(cameras.model)
         self.hand = [PinholeCamera.from_config(cameras.left), PinholeCamera.from_config(cameras.right)]
         # The template: the item region of the model photo (hull of the model's dots).
@@ -113,7 +120,7 @@ class FeatureBaseline:
         hull = cv2.convexHull(np.vstack([model.inner.uv, model.outer.uv]).astype(np.float32))
         cv2.fillConvexPoly(mask, np.round(hull).astype(np.int32), 255)
         mask = cv2.erode(mask, np.ones((9, 9), np.uint8))
-        keypoints, self.descriptors = self.sift.detectAndCompute(stretched_grey(photo_bgr), mask)
+        keypoints, self.descriptors = self.detector.detectAndCompute(stretched_grey(photo_bgr), mask)
         uv = np.array([k.pt for k in keypoints], np.float64).reshape(-1, 2)
         # Metric positions in Σ_M: back-projected onto the top surface at the nominal thickness.
         depth = model.belt_distance_mm - model.nominal_thickness_mm
@@ -123,7 +130,7 @@ class FeatureBaseline:
         self.points_model = points.astype(np.float32)
 
     def _camera_pose(self, camera: PinholeCamera, image_bgr: np.ndarray) -> tuple[np.ndarray | None, int]:
-        keypoints, descriptors = self.sift.detectAndCompute(stretched_grey(image_bgr), None)
+        keypoints, descriptors = self.detector.detectAndCompute(stretched_grey(image_bgr), None)
         if descriptors is None or self.descriptors is None or len(keypoints) < 4 or len(self.points_model) < 4:
             return None, 0
         pairs = self.matcher.knnMatch(self.descriptors, descriptors, k=2)

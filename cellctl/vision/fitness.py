@@ -133,7 +133,7 @@ class ImageFeatures:
     """One hand-camera image, preprocessed once for every pose evaluated on it."""
 
     code: np.ndarray  # (H*W,) uint8 hue code (see hue_codes)
-    blurred: np.ndarray  # (H, W, 4) float32 blurred B, G, R and the dot weight (0 on glints) for the NCC
+    blurred: np.ndarray  # (H, W, 4) uint8 blurred B, G, R and the dot weight × 255 (0 on glints) for the NCC
     width: int
     height: int
     edge_distance: np.ndarray | None = None  # (H, W, 1) float32 px to the nearest belt/not-belt boundary, capped
@@ -159,8 +159,8 @@ class ImageFeatures:
         stacked[..., 3] = weight
         if outside is not None:
             stacked[..., 3][outside] = 0
-        blurred = cv2.GaussianBlur(stacked, (size, size), sigma).astype(np.float32)
-        blurred[..., 3] *= np.float32(1.0 / 255.0)
+        # Kept in uint8 (a quarter of float32's memory: the samples stay in cache).
+        blurred = cv2.GaussianBlur(stacked, (size, size), sigma)
         code = hue_codes(hsv, background_hue_deg, constants, belt)
         if outside is not None:
             code[outside] = OUTSIDE

@@ -96,8 +96,8 @@ def colour_ncc(T, points, intrinsics, blurred, colours, min_weight):
     """Per pose for one camera: the mean over B, G, R of the weighted NCC of
     model colours and image colours, times the fraction of dots in view (M,).
 
-    Weights are the 4th channel of ``blurred`` (0 on glints and off the
-    sensor) for visible dots, 0 otherwise; a pose with less weight than
+    ``blurred`` is (H, W, 4) uint8; weights are its 4th channel / 255 (0 on
+    glints and off the sensor) for visible dots, 0 otherwise; a pose with less weight than
     ``min_weight`` scores 0.  Sums in float64 (no cancellation)."""
     fx, fy, cx, cy = intrinsics[0], intrinsics[1], intrinsics[2], intrinsics[3]
     height, width = blurred.shape[0], blurred.shape[1]
@@ -120,13 +120,16 @@ def colour_ncc(T, points, intrinsics, blurred, colours, min_weight):
             u0, v0, u1, v1, du, dv = _bilinear_weights(u, v, width, height)
             w00, w01 = (1.0 - du) * (1.0 - dv), du * (1.0 - dv)
             w10, w11 = (1.0 - du) * dv, du * dv
-            p00, p01, p10, p11 = blurred[v0, u0], blurred[v0, u1], blurred[v1, u0], blurred[v1, u1]
-            weight = w00 * p00[3] + w01 * p01[3] + w10 * p10[3] + w11 * p11[3]
+            weight = (w00 * blurred[v0, u0, 3] + w01 * blurred[v0, u1, 3] + w10 * blurred[v1, u0, 3]
+                      + w11 * blurred[v1, u1, 3]) * (1.0 / 255.0)
             if weight <= 0.0:
                 continue
-            b0 = w00 * p00[0] + w01 * p01[0] + w10 * p10[0] + w11 * p11[0]
-            b1 = w00 * p00[1] + w01 * p01[1] + w10 * p10[1] + w11 * p11[1]
-            b2 = w00 * p00[2] + w01 * p01[2] + w10 * p10[2] + w11 * p11[2]
+            b0 = (w00 * blurred[v0, u0, 0] + w01 * blurred[v0, u1, 0] + w10 * blurred[v1, u0, 0]
+                  + w11 * blurred[v1, u1, 0])
+            b1 = (w00 * blurred[v0, u0, 1] + w01 * blurred[v0, u1, 1] + w10 * blurred[v1, u0, 1]
+                  + w11 * blurred[v1, u1, 1])
+            b2 = (w00 * blurred[v0, u0, 2] + w01 * blurred[v0, u1, 2] + w10 * blurred[v1, u0, 2]
+                  + w11 * blurred[v1, u1, 2])
             a0, a1, a2 = colours[k, 0], colours[k, 1], colours[k, 2]
             n += weight
             wa0, wa1, wa2 = weight * a0, weight * a1, weight * a2

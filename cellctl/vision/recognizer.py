@@ -63,7 +63,9 @@ class RecognizerSettings(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     pose_space: str = Field("4dof", pattern="^(4dof|6dof)$")
-    ga: GAConfig = PRESETS["paper"]
+    # The paper's GA; it stops once the best F gains less than 1 (half a
+    # matching dot) in 5 generations: the refinement does the fine work.
+    ga: GAConfig = PRESETS["paper"].model_copy(update={"tolerance": 1.0, "patience": 5, "max_generations": 40})
     # Search box around the nominal observation pose (0, 0, 685, θ); x and y
     # span 409.5 mm = 0.1 mm per bit with 12 bits (cloth paper §3.5).
     x_range_mm: tuple[float, float] = (-204.75, 204.75)
@@ -86,12 +88,14 @@ class RecognizerSettings(BaseModel):
         3.0, gt=0, description="a second GA run when the found pose's outline chamfer exceeds this (px) ..."
     )
     retry_photometric: float = Field(0.85, le=1, description="... or its NCC is below this")
-    ga_inner: int = Field(160, ge=8)
-    ga_outer: int = Field(100, ge=4)
-    refine_inner: int = Field(450, ge=8, description="dots of the coarse multi-start refinement")
-    refine_outer: int = Field(250, ge=4)
-    final_inner: int = Field(800, ge=8, description="dots of the final refinement")
-    final_outer: int = Field(400, ge=4)
+    # Dots per stage: at half size a 150 mm cloth is ~90 working px across,
+    # so a few hundred dots already sample every working pixel of it.
+    ga_inner: int = Field(100, ge=8)
+    ga_outer: int = Field(60, ge=4)
+    refine_inner: int = Field(150, ge=8, description="dots of the coarse multi-start refinement")
+    refine_outer: int = Field(80, ge=4)
+    final_inner: int = Field(300, ge=8, description="dots of the final refinement")
+    final_outer: int = Field(150, ge=4)
     refine: RefineSettings = RefineSettings()
     fitness: FitnessConstants = FitnessConstants()
     found: FoundCriterion = FoundCriterion()
@@ -116,7 +120,8 @@ class Recognition:
     ga_fitness: float = 0.0
     refine_iterations: int = 0
     outline_distance_px: float = 0.0  # chamfer of the projected outline to the image boundary, both cameras
-    attempts: int = 1  # GA runs (2 when the first fit was poor, see RecognizerSettings.retry_*)
+    attempts: int = 1  # GA runs: one per candidate region tried, one more when every fit was poor
+    stage_ms: dict = field(default_factory=dict)  # preprocess, regions, ga, refine, decide (of elapsed_ms)
 
     def as_dict(self) -> dict:
         out = asdict(self)
@@ -124,6 +129,7 @@ class Recognition:
             if isinstance(value, float):
                 out[key] = round(value, 4)
         out["ga_pose"] = [round(v, 3) for v in self.ga_pose]
+        out["stage_ms"] = {key: round(value, 2) for key, value in self.stage_ms.items()}
         return out
 
 
@@ -265,10 +271,14 @@ class Recognizer:
                 rows.append(np.column_stack([np.full((per, 3), point), np.zeros((per, 2)), np.sin(half)]))
         return np.vstack(rows)
 
-    def _search(self, features, rng: np.random.Generator, search: GeneticSearch, initial: np.ndarray | None):
+    def _search(self, features, rng: np.random.Generator, search: GeneticSearch, initial: np.ndarray | None,
+                clock: dict):
         """GA, then refinement: (pose, scale, refinement iterations, GA result, outline chamfer px, NCC)."""
         to_matrix = self._to_matrix
+        began = time.perf_counter()
         ga = search.run(lambda p: self.ga_scorer.hue_fitness(to_matrix(p), features), rng, initial=initial)
+        clock["ga"] += time.perf_counter() - began
+        began = time.perf_counter()
         pose = self._ga_pose_to_4dof(ga.best)
         pose[3] = wrap_deg(pose[3])
         scale, iterations, photometric = 1.0, 0, None
@@ -300,11 +310,14 @@ class Recognizer:
             pose, scale = result.pose, result.scale
             iterations = result.iterations + sum(r.iterations for r in coarse)
         T = scaled_matrices(np.array([[*pose, scale]]), np.array([pose[2]]))[0]
-        return (pose, scale, iterations, ga, float(self.scorer.outline_distance(T, features)[0]),
-                float(self.final_scorer.photometric_score(T, features)[0]))
+        fit = (pose, scale, iterations, ga, float(self.scorer.outline_distance(T, features)[0]),
+               float(self.final_scorer.photometric_score(T, features)[0]))
+        clock["refine"] += time.perf_counter() - began
+        return fit
 
-    def _decide(self, features, pose: np.ndarray, scale: float, outline_px: float) -> dict:
+    def _decide(self, features, pose: np.ndarray, scale: float, outline_px: float, clock: dict) -> dict:
         """The found decision at a final pose with all dots (see FoundCriterion)."""
+        began = time.perf_counter()
         variables = np.array([[pose[0], pose[1], pose[2], pose[3], 1.0]])
         T = scaled_matrices(variables, pose[2] / scale)[0]
         fitness, matched = self.scorer.hue_fitness(T, features, details=True)
@@ -319,6 +332,7 @@ class Recognizer:
             and photometric + normalized >= crit.min_combined
             and outline_px <= crit.max_outline_px
         )
+        clock["decide"] += time.perf_counter() - began
         return {"found": bool(found), "fitness": float(fitness[0]), "normalized": normalized,
                 "matched": worse_matched, "photometric": photometric}
 
@@ -326,9 +340,13 @@ class Recognizer:
         left_bgr = self._check(left_bgr, "left", self._expected_sizes[0])
         right_bgr = self._check(right_bgr, "right", self._expected_sizes[1])
         start = time.perf_counter()
+        clock = dict.fromkeys(("preprocess", "regions", "ga", "refine", "decide"), 0.0)
         features = self.scorer.features(left_bgr, right_bgr)
         s, rs = self.settings, self.settings.refine
+        began = time.perf_counter()
+        clock["preprocess"] = began - start
         regions = self.candidate_regions(features) if s.seed_from_blob else []
+        clock["regions"] = time.perf_counter() - began
         # Every candidate region in turn (the most plausible first) until one
         # holds this item; the whole box when there is none.
         plan = [(point, self._search_box(point)) for point in regions] or [(None, self.search)]
@@ -336,8 +354,8 @@ class Recognizer:
         for point, search in plan:
             rng = np.random.default_rng([seed, attempts])
             initial = None if point is None else self._seeds([point], rng)
-            fit = self._search(features, rng, search, initial)
-            verdict = self._decide(features, fit[0], fit[1], fit[4])
+            fit = self._search(features, rng, search, initial, clock)
+            verdict = self._decide(features, fit[0], fit[1], fit[4], clock)
             attempts += 1
             iterations += fit[2]
             merit = fit[5] - rs.final_outline_weight * fit[4]
@@ -354,8 +372,8 @@ class Recognizer:
             # independent run over the whole box, seeded at every region; the
             # better fit (NCC − weight · chamfer) wins.
             rng = np.random.default_rng([seed, attempts])
-            second = self._search(features, rng, self.search, self._seeds(regions, rng))
-            second_verdict = self._decide(features, second[0], second[1], second[4])
+            second = self._search(features, rng, self.search, self._seeds(regions, rng), clock)
+            second_verdict = self._decide(features, second[0], second[1], second[4], clock)
             attempts += 1
             iterations += second[2]
             merit = second[5] - rs.final_outline_weight * second[4]
@@ -373,4 +391,5 @@ class Recognizer:
             photometric_score=verdict["photometric"], scale=scale, thickness_mm=float(thickness),
             ga_pose=[float(v) for v in ga.best], ga_fitness=float(ga.best_fitness), refine_iterations=iterations,
             outline_distance_px=outline_px, attempts=attempts,
+            stage_ms={key: value * 1000.0 for key, value in clock.items()},
         )
