@@ -93,7 +93,7 @@ class _TrajectorySource:
                 f"following error on joint {self.arm.joint_names[i]}: {error[i]:.4f} rad > "
                 f"{self.arm.following_error_max_rad[i]:.4f} rad at t={t_s:.3f} s"
             )
-            link.quick_stop()  # at once, from the cycle thread: the drives stop under their own ramp
+            link.request_quick_stop()  # at once, from the cycle thread (it cannot wait here for the confirmation)
             raise self.failure
         if self.stop_requested.is_set() and self.stop_trajectory is None:
             k = min(self.trajectory.count - 1, int(t_s / self.trajectory.period_s))

@@ -13,7 +13,7 @@ Usage (the motion engineer's view)::
     link.start_stream(source)
     link.wait_stream(timeout_s=10.0)       # True once the source raised StopIteration
     link.stop_stream()
-    link.quick_stop()                      # sent at once, not at the next cycle
+    link.quick_stop()                      # sent at once; returns once every drive confirmed it
     link.close()
 
 Stream contract
@@ -48,11 +48,27 @@ States
     lost when the drive loses power), STO (bit 14) and whether its heartbeat
     is alive.
 
+Quick stop: confirmed, never assumed
+    :meth:`quick_stop` sends the quick-stop controlword at once and then
+    waits, at most ``quick_stop_confirm_s`` real seconds, until every drive's
+    own statusword, received after the request, shows a stopped state
+    (``cia402.STOPPED_STATES``: quick stop active, switch on disabled, fault
+    reaction active or fault).  Until then the cycle thread sends the quick
+    stop again every period (a lost RPDO, a busy or swapped bus, a transmit
+    error).  It returns only when confirmed; otherwise it raises
+    :class:`~drivers.errors.StopNotConfirmedError` naming the drives (e.g.
+    "stop not confirmed on S2, E1"), also at once on a closed link, so the
+    layer above escalates (the safety output, STO).  Loops that must not
+    block (an interlock tick, a stream source on the cycle thread) call
+    :meth:`request_quick_stop` and later :meth:`unconfirmed_stops` /
+    :meth:`stop_confirmed`.  The request stands until :meth:`enable`.
+
 Errors
     NotConnectedError (link or one joint's heartbeat down), DriverTimeoutError
     (no answer within ``timeout_s``), DeviceFaultError (drive fault: names the
     joint and 0x603F), ProtocolError (garbage on the wire), CommandRefusedError
-    (a command not valid now, e.g. streaming while a joint is disabled).
+    (a command not valid now, e.g. streaming while a joint is disabled),
+    StopNotConfirmedError (a quick stop the drives did not confirm).
 
 Backends fill the hooks ``_open``, ``_close``, ``_transmit``, ``_service``,
 ``_write_object`` and ``_read_object``; the base class owns the cycle thread,
@@ -71,13 +87,14 @@ from typing import Callable, Iterable, Protocol
 import numpy as np
 
 from drivers.errors import (
+    CommandRefusedError,
     DeviceFaultError,
     DriverError,
     DriverTimeoutError,
     MotionAbortedError,
     NotConnectedError,
     SetpointRangeError,
-    CommandRefusedError,
+    StopNotConfirmedError,
 )
 from drivers.logs import get_logger
 from drivers.servo import cia402
@@ -145,6 +162,9 @@ class ServoLink(ABC):
         self._brake = [True] * n
         self._connected = [False] * n
         self._feedback_seen = [False] * n
+        self._feedback_count = [0] * n  # TPDO1s received: a confirmation must be newer than the request
+        # Quick stop request: per joint, the TPDO1 count at the request (None: no request standing).
+        self._stop_request: list[int] | None = None
         # Commands, read by the cycle thread.
         self._desired = [PowerState.SWITCH_ON_DISABLED] * n
         self._mode = [cia402.MODE_CSP] * n
@@ -198,6 +218,7 @@ class ServoLink(ABC):
         self._position_counts[joint] = position_counts
         self._mode_display[joint] = mode
         self._feedback_seen[joint] = True
+        self._feedback_count[joint] += 1
 
     def _on_tpdo2(self, joint: int, velocity_counts_s: int, error_code: int, brake: bool) -> None:
         self._velocity_counts[joint] = velocity_counts_s
@@ -264,12 +285,15 @@ class ServoLink(ABC):
             self._require_connected(indexes)
             for j in indexes:
                 self._raise_if_faulted(j)
+            for j in indexes:
                 if self._statusword[j] & cia402.STATUS_STO_ACTIVE:
                     raise DeviceFaultError(
                         f"joint {self.joint_names[j]}: safe torque off active (E-stop chain open); enable refused",
                         device=self.device,
                     )
+            for j in indexes:
                 self._desired[j] = PowerState.OPERATION_ENABLED
+            self._stop_request = None
         self._wait(
             lambda: all(self._state(j) == PowerState.OPERATION_ENABLED for j in indexes),
             deadline,
@@ -295,22 +319,71 @@ class ServoLink(ABC):
             indexes,
         )
 
-    def quick_stop(self) -> None:
-        """Quick stop every drive now: the RPDOs go out at once, not at the next cycle."""
+    def request_quick_stop(self) -> None:
+        """Quick stop every drive, without waiting: the RPDOs go out at once when
+        the bus is free, and every cycle after until :meth:`enable`.  Check the
+        outcome with :meth:`unconfirmed_stops`; never raises."""
         with self._lock:
             self._abort_stream(None)
             self._desired = [PowerState.QUICK_STOP_ACTIVE] * len(self.joint_names)
+            if self._stop_request is None:
+                self._stop_request = list(self._feedback_count)
             frames = self._frames()
         # Never wait long for the bus: if a bus swap holds it, the cycle thread
         # sends the quick stop as soon as the bus is back.
+        sent = False
         if self._is_open and self._tx_lock.acquire(timeout=self.config.period_s):
             try:
                 self._transmit(frames, sync=False)
-            except DriverError as err:  # the cycle thread repeats it every period
+                sent = True
+            except DriverError as err:  # the cycle thread sends it again every period
                 self.log.error("quick stop frames not sent", error=str(err))
             finally:
                 self._tx_lock.release()
-        self.log.warning("quick stop")
+        self.log.warning("quick stop requested", sent_at_once=sent)
+
+    def unconfirmed_stops(self) -> list[str]:
+        """The joints whose statusword has not shown a stopped state since the
+        quick stop was requested (every joint while no feedback comes); empty
+        when every drive confirmed it.  CommandRefusedError if none was requested."""
+        with self._lock:
+            if self._stop_request is None:
+                raise CommandRefusedError("no quick stop requested")
+            return [self.joint_names[j] for j in range(len(self.joint_names)) if not self._stop_seen(j)]
+
+    def stop_confirmed(self) -> bool:
+        """True once every drive confirmed the requested quick stop."""
+        return not self.unconfirmed_stops()
+
+    def quick_stop(self, timeout_s: float | None = None) -> None:
+        """Quick stop every drive and return once each confirmed it from its own
+        statusword, within ``timeout_s`` (default ``quick_stop_confirm_s``).
+
+        StopNotConfirmedError names the drives that did not, at once when the
+        link is closed (nothing can be sent).  On the cycle thread (a stream
+        source) the stop is requested and CommandRefusedError raised: the cycle
+        that would bring the confirmation cannot run while it waits; call
+        :meth:`request_quick_stop` there.
+        """
+        deadline_s = self._check_timeout(timeout_s or self.config.quick_stop_confirm_s)
+        deadline = time.monotonic() + deadline_s
+        self.request_quick_stop()
+        if threading.current_thread() is self._thread:
+            raise CommandRefusedError("quick_stop() cannot wait on the cycle thread; the stop is requested, "
+                                      "use request_quick_stop() there", device=self.device)
+        with self._changed:
+            while True:
+                missing = [self.joint_names[j] for j in range(len(self.joint_names)) if not self._stop_seen(j)]
+                if not missing:
+                    self.log.info("quick stop confirmed")
+                    return
+                left = deadline - time.monotonic()
+                if left <= 0 or not self._is_open:
+                    error = StopNotConfirmedError(missing, deadline_s, device=self.device)
+                    self.log.error("quick stop not confirmed", joints=missing,
+                                   link="open" if self._is_open else "closed")
+                    raise error
+                self._changed.wait(min(left, 0.02))
 
     def fault_reset(self, joints: Iterable[str] | None = None, timeout_s: float = 1.0) -> None:
         """Rising edge of controlword bit 7; the drives go to switch on disabled."""
@@ -473,6 +546,16 @@ class ServoLink(ABC):
     # ------------------------------------------------------- helpers (locked)
     def _state(self, j: int) -> PowerState:
         return cia402.decode_state(self._statusword[j])
+
+    def _stop_seen(self, j: int) -> bool:
+        """Joint ``j`` reported a stopped state in a TPDO1 received after the quick stop request."""
+        request = self._stop_request
+        return (
+            request is not None
+            and self._connected[j] and self._feedback_seen[j]
+            and self._feedback_count[j] > request[j]
+            and self._state(j) in cia402.STOPPED_STATES
+        )
 
     def _frames(self) -> list[tuple[int, int, int]]:
         frames = []

@@ -167,6 +167,13 @@ _STATE_CODING = (
 )
 _STATE_BITS = {state: value for _, value, state in _STATE_CODING}
 
+# States in which a drive applies no commanded motion: quick stop active (its
+# own ramp, 0x605A), switch on disabled (no torque), fault reaction and fault.
+# A quick stop counts as carried out once the drive's statusword shows one.
+STOPPED_STATES = frozenset({
+    PowerState.QUICK_STOP_ACTIVE, PowerState.SWITCH_ON_DISABLED, PowerState.FAULT_REACTION_ACTIVE, PowerState.FAULT,
+})
+
 
 def decode_state(statusword: int) -> PowerState:
     """Power state coded in bits 0-3, 5 and 6 of the statusword (0x6041).

@@ -96,6 +96,8 @@ class ServoConfig(BaseModel):
     connect_timeout_s: float = Field(3.0, gt=0)
     reconnect_interval_s: float = Field(0.5, gt=0)
     quick_stop_option_code: int = Field(2, ge=0, le=8)  # 0x605A: 2 = quick stop ramp, then switch on disabled
+    # Real seconds within which every drive's statusword must confirm a quick stop (quick_stop()).
+    quick_stop_confirm_s: float = Field(0.25, gt=0, le=5)
     following_error_window_rad: float = Field(0.05, gt=0)  # 0x6065
     joints: list[JointConfig] = Field(default_factory=lambda: [JointConfig(**j) for j in _DEFAULT_JOINTS])
 

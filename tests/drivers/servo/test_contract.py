@@ -124,7 +124,7 @@ def test_quick_stop_reaches_the_drives_before_the_next_sync(rig):
     start = link.positions_rad()
     link.start_stream(lambda i, t: start + 0.3 * min(t, 1.0))
     time.sleep(0.2)
-    link.quick_stop()
+    link.request_quick_stop()
     sent_when_it_returned = link.cycles  # SYNCs the link had sent (only it sends SYNC here)
     drive = rig.drive("W2")
     rig.wait_for(lambda: drive.power_state != PowerState.OPERATION_ENABLED, timeout_s=5.0, what="W2 quick stop")
@@ -133,6 +133,8 @@ def test_quick_stop_reaches_the_drives_before_the_next_sync(rig):
     # drive quick-stopped before a SYNC of the next cycle reached it.
     assert syncs_at_quick_stop <= sent_when_it_returned
     assert not link.stream_running
+    link.quick_stop()  # the standing request, now confirmed by every drive
+    assert link.unconfirmed_stops() == []
     rig.wait_for(lambda: all(s.power_state == PowerState.SWITCH_ON_DISABLED for s in link.states().values()),
                  what="all drives stopped then disabled (0x605A = 2)")
     assert np.all(np.abs(rig.plant.arm.velocity_rad_s) < 1e-3)
