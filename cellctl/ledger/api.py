@@ -159,6 +159,18 @@ class Ledger:
     def integrity_check(self) -> str:
         return self._file.integrity_check()
 
+    @property
+    def file(self) -> LedgerFile:
+        """The open file (its lock and connection), for :mod:`cellctl.ledger.outbox`."""
+        return self._file
+
+    @damage_is_ledger_error()
+    def item_counts(self) -> dict[str, int]:
+        """How many items are in each state (states with none are left out)."""
+        with self._lock:
+            rows = self._db.execute("SELECT state, count(*) FROM items GROUP BY state").fetchall()
+        return {row[0]: int(row[1]) for row in rows}
+
     # -- items -------------------------------------------------------------
 
     @staticmethod

@@ -120,5 +120,68 @@ ALTER TABLE items ADD COLUMN box_set INTEGER REFERENCES box_sets(box_set);
 UPDATE items SET box_set = 1 WHERE box IS NOT NULL;
 """
 
-MIGRATIONS: tuple[str, ...] = (_V1, _V2, _V3)
+# v4: the outbox of the plant link (:mod:`cellctl.ledger.outbox`).  The
+# triggers write an item's events, the cell's state changes and a closed box
+# set's packing list into ``outbox`` inside the transaction that records them;
+# the publisher deletes a row once the broker acknowledged it.  They write only
+# while ``meta.outbox_limit`` is set (a cell with a broker); item events and
+# exchanges are refused when that many are waiting, state changes are skipped
+# (the retained state topic carries the latest one).
+_V4 = """
+CREATE TABLE outbox (
+    seq      INTEGER PRIMARY KEY AUTOINCREMENT,
+    event_id TEXT NOT NULL UNIQUE DEFAULT (lower(hex(randomblob(16)))),
+    event    TEXT NOT NULL,
+    item_id  TEXT,
+    at       TEXT NOT NULL,
+    fields   TEXT NOT NULL DEFAULT '{}'
+);
+CREATE TRIGGER outbox_item_event AFTER INSERT ON item_events
+WHEN (SELECT value FROM meta WHERE key = 'outbox_limit') IS NOT NULL
+ AND (NEW.from_state IS NULL OR NEW.from_state = 'needs_attention'
+      OR NEW.to_state IN ('placed', 'rejected', 'needs_attention'))
+BEGIN
+    SELECT RAISE(ABORT, 'outbox full: the broker has not acknowledged outbox_limit events; nothing more is recorded until it does')
+    WHERE (SELECT count(*) FROM outbox) >= (SELECT CAST(value AS INTEGER) FROM meta WHERE key = 'outbox_limit');
+    INSERT INTO outbox(event, item_id, at, fields)
+    SELECT CASE WHEN NEW.from_state IS NULL THEN 'recorded'
+                WHEN NEW.from_state = 'needs_attention' THEN 'resolved'
+                WHEN NEW.to_state = 'placed' THEN 'placed'
+                WHEN NEW.to_state = 'rejected' THEN 'rejected'
+                ELSE 'flagged' END,
+           NEW.item_id, NEW.at,
+           CASE WHEN NEW.from_state IS NULL THEN '{}'
+                WHEN NEW.from_state = 'needs_attention' THEN json_object(
+                    'outcome', NEW.to_state, 'note', NEW.detail,
+                    'box', CASE WHEN NEW.to_state = 'placed' THEN i.box END,
+                    'box_set', CASE WHEN NEW.to_state = 'placed' THEN i.box_set END)
+                WHEN NEW.to_state = 'placed' THEN json_object('box', i.box, 'box_set', i.box_set)
+                ELSE json_object('reason', NEW.detail, 'step', NEW.step) END
+    FROM items i WHERE i.item_id = NEW.item_id;
+END;
+CREATE TRIGGER outbox_box_set AFTER INSERT ON box_sets
+WHEN (SELECT value FROM meta WHERE key = 'outbox_limit') IS NOT NULL AND NEW.box_set > 1
+BEGIN
+    SELECT RAISE(ABORT, 'outbox full: the broker has not acknowledged outbox_limit events; nothing more is recorded until it does')
+    WHERE (SELECT count(*) FROM outbox) >= (SELECT CAST(value AS INTEGER) FROM meta WHERE key = 'outbox_limit');
+    INSERT INTO outbox(event, item_id, at, fields) VALUES ('box_set_exchanged', NULL, NEW.started_at, json_object(
+        'box_set', NEW.box_set - 1, 'next_box_set', NEW.box_set, 'note', NEW.note,
+        'items', (SELECT json_group_array(json_object('item', item_id, 'box', box)) FROM
+                  (SELECT item_id, box FROM items WHERE box_set = NEW.box_set - 1 AND state = 'placed'
+                   ORDER BY box, item_id)),
+        'unconfirmed', (SELECT json_group_array(json_object('item', item_id, 'box', box)) FROM
+                  (SELECT item_id, box FROM items WHERE box_set = NEW.box_set - 1 AND state = 'needs_attention'
+                   ORDER BY box, item_id))));
+END;
+CREATE TRIGGER outbox_transition AFTER INSERT ON transitions
+WHEN (SELECT value FROM meta WHERE key = 'outbox_limit') IS NOT NULL
+ AND (SELECT count(*) FROM outbox) < (SELECT CAST(value AS INTEGER) FROM meta WHERE key = 'outbox_limit')
+BEGIN
+    INSERT INTO outbox(event, item_id, at, fields) VALUES ('state', NULL, NEW.at, json_object(
+        'from', NEW.from_name, 'to', NEW.to_name, 'state_current', NEW.to_state, 'command', NEW.command,
+        'unit_mode', NEW.unit_mode, 'source', NEW.source, 'reason', NEW.reason));
+END;
+"""
+
+MIGRATIONS: tuple[str, ...] = (_V1, _V2, _V3, _V4)
 SCHEMA_VERSION = len(MIGRATIONS)

@@ -66,6 +66,6 @@ def test_a_v2_ledger_migrates_its_boxed_items_into_set_1(ledger_path):
     raw.execute("PRAGMA user_version=2")
     raw.close()
     with Ledger.open(ledger_path) as book:
-        assert book.schema_version == 3
+        assert book.schema_version == schema.SCHEMA_VERSION
         assert book.item("old").box_set == 1 and book.boxes_in_use() == ["B-7"]
         assert book.box_sets()[0]["started_at"] == "2026-01-02T03:04:05.000Z"
