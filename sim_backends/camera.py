@@ -25,7 +25,7 @@ import numpy as np
 
 from drivers.errors import DeviceFaultError, DriverError, DriverTimeoutError, NotConnectedError, ProtocolError
 from cellctl.vision.io import MAX_IMAGE_PIXELS, announced_size, png_chunk_overrun
-from drivers.camera.base import Camera, Frame, RawFrame
+from drivers.camera import Camera, Frame, RawFrame
 
 
 MAX_REPLY_BYTES = 64 << 20  # a stereo pair of 20 Mpx PNGs is far below this
@@ -51,7 +51,7 @@ class SimCamera(Camera):
             conn.request(method, path, body=body, headers={"Content-Type": "application/json"} if body else {})
             reply = conn.getresponse()
             # Bounded: a Content-Length of 10**12 made read() raise MemoryError, and a
-            # reply without one is read until the server closes (found by tests/fuzz).
+            # reply without one is read until the server closes.
             if reply.length is not None and reply.length > MAX_REPLY_BYTES:
                 raise ProtocolError(f"frame server {self.source} announces a {reply.length}-byte reply", device=self.name)
             data = reply.read(MAX_REPLY_BYTES + 1) if reply.length is None else reply.read()
@@ -138,8 +138,8 @@ class SimCamera(Camera):
         if (other._host, other._port) != (self._host, self._port):
             raise DriverError("a synchronized pair needs both cameras on the same frame server", device=self.name)
         with self._lock, other._lock:
-            self._ensure_open()
-            other._ensure_open()
+            self._ensure_connected()
+            other._ensure_connected()
             path = f"/pair?cameras={self.name},{other.name}"
             if self._exposure_s is not None or other._exposure_s is not None:
                 path += "&exposure_s=" + ",".join(

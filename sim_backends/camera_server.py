@@ -18,7 +18,7 @@ Endpoints (all replies close the connection)::
     GET    /faults                  the active faults (JSON list)
     GET    /truth                   the plant's ground truth (read-only, for `sim run`):
                                     plant time, every item's pose/state/box, the pads,
-                                    the plant's own safety counters (issue 7)
+                                    the plant's own safety counters
     POST   /items                   put a cloth on the belt: {"cloth": 0-11, "x_mm": ..,
                                     "y_mm": .., "theta_deg": .., "id": ..}
     POST   /items/<id>              move an item on the belt or swap its cloth (a wrong

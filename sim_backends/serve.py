@@ -165,6 +165,21 @@ def _section(config: dict[str, Any], key: str, model: str | None, source: str) -
     return model_from_data(data, _load(model), source=f"{source}: {key}")
 
 
+def _servo_section(config: dict[str, Any], source: str, arm_config: Any) -> Any:
+    """The servo section with the joints' ranges and speeds of the cell's arm,
+    exactly as the controller loads it (:mod:`cellctl.config.servo_joints`): the
+    simulated drives enforce the same limits as the link that drives them."""
+    from cellctl.config.servo_joints import check_servo_joints, servo_joints_from_arm
+
+    servo = _section(config, "servo", SERVICES["servo"][2], source)
+    if isinstance(servo, dict):  # the servo model is not in the tree
+        return servo
+    if (config.get("servo") or {}).get("joints") is None:
+        return servo_joints_from_arm(servo, arm_config, source=f"{source}: servo")
+    check_servo_joints(servo, arm_config, source=source, arm_source="the arm")
+    return servo
+
+
 def start_cell(
     config_path: str | Path,
     *,
@@ -181,9 +196,9 @@ def start_cell(
     if not speed > 0:
         raise ConfigError(f"--speed must be positive, got {speed}")
 
-    plant = _build_plant(
-        sim, speed, sim.seed, _section(config, "servo", SERVICES["servo"][2], source), _arm_config(config, config_path)
-    )
+    arm_config = _arm_config(config, config_path)
+    servo_config = _servo_section(config, source, arm_config)
+    plant = _build_plant(sim, speed, sim.seed, servo_config, arm_config)
     cell = SimCell(plant)
     try:
         for spec in [*sim.faults, *(faults or [])]:
@@ -200,7 +215,8 @@ def start_cell(
                 cell.missing.append(name)
                 continue
             try:
-                cell.services[name] = _load(starter)(plant, _section(config, key, model, source))
+                section = servo_config if name == "servo" else _section(config, key, model, source)
+                cell.services[name] = _load(starter)(plant, section)
             except ModuleNotFoundError as err:
                 if not (err.name or "").startswith("sim_backends."):
                     raise

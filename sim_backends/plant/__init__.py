@@ -39,7 +39,7 @@ class SafetyInputs:
 
 @dataclass
 class SafetyCounters:
-    """Counted by the plant itself, independent of the controller (issue 7):
+    """Counted by the plant itself, independent of the controller:
     targets that move while the E-stop chain is open, and commanded positions
     that leave the safe volume (``Arm`` counts each entry into the outside state)."""
 

@@ -12,7 +12,7 @@ the hard stop (0x8612).  Brakes hold a joint that is not powered.
 The encoder of a joint reads ``true - encoder_zero_rad``; homing sets
 ``encoder_zero_rad``; drive power loss forgets it (``homed`` False).
 
-Safety counting (issue 7), independent of the controller: a target that
+Safety counting, independent of the controller: a target that
 moves while the E-stop chain is open (in :meth:`Arm.set_target`), and a
 commanded position outside the safe volume.  For the latter the whole CSP
 target vector (true angles, homed or not) goes through the workspace check of
@@ -204,7 +204,7 @@ class Arm:
     def set_target(self, joint: int, target_rad: float, interpolation_period_s: float, plant) -> None:
         """A drive's new CSP target (true angle), reached by a linear ramp over
         ``interpolation_period_s`` (0x60C2).  The plant counts, on its own,
-        every target that moves while the E-stop chain is open (issue 7)."""
+        every target that moves while the E-stop chain is open."""
         if target_rad != self.target_rad[joint] and estop_open(plant):
             plant.safety_counters.motion_while_estop_open += 1
             plant.safety_counters.record(f"t={plant.time_s:.3f}s: {self.names[joint]} target moved with E-stop open")

@@ -56,7 +56,7 @@ REJECT_OPENING_MM = (500.0, 300.0)
 REMOVED_BY_OPERATOR = "removed_by_operator"
 STATES = ("on_belt", "held", "in_box", "in_reject", "fallen", REMOVED_BY_OPERATOR)
 # No item leaves these (nothing picks from a box or the reject bin): the plant's
-# per-step lookups skip them, so a 500-item soak does not slow down as it goes.
+# per-step lookups skip them, so a step costs O(items on the belt), not O(items ever fed).
 FINAL_STATES = frozenset({"in_box", "in_reject", "fallen", REMOVED_BY_OPERATOR})
 
 
