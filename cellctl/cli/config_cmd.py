@@ -21,13 +21,16 @@ def check(
     from cellctl.config.cameras import CamerasConfig
     from cellctl.config.loader import model_from_data
 
-    data = load_yaml(file)
+    data = load_yaml(file)  # bounded: a device or a 2 GB file is refused from its size
     kind = "cameras" if isinstance(data, dict) and {"model", "left", "right"} & set(data) else "cell"
     if kind == "cameras":
         model_from_data(data, CamerasConfig, source=str(file))
     else:
         from cellctl.config.cell import load_cell_config
+        from cellctl.errors import ConfigError
 
+        if not file.is_file():  # read again below, with the files it names relative to its folder
+            raise ConfigError(f"{file}: not a regular file; a cell configuration is checked from its file")
         load_cell_config(file)
     if json_out:
         emit_json({"ok": True, "file": str(file), "kind": kind})

@@ -31,6 +31,26 @@ def _write_image(path: Path, image) -> None:
         raise InputError(f"{path}: cannot write image (unknown extension or folder missing)")
 
 
+def _load_model(path: Path):
+    """The photo model at ``path``, its size (and its members' unpacked sizes)
+    checked before numpy reads it: a 2 GB file or a zip bomb is refused."""
+    import zipfile
+
+    from cellctl.filelimits import MAX_MODEL_BYTES, MAX_MODEL_UNPACKED_BYTES, check_size
+    from cellctl.vision.photomodel import PhotoModel
+
+    check_size(path, MAX_MODEL_BYTES, what="photo model")
+    try:
+        with zipfile.ZipFile(path) as archive:
+            unpacked = sum(member.file_size for member in archive.infolist())
+    except (zipfile.BadZipFile, OSError, ValueError):
+        unpacked = 0  # not a zip: PhotoModel.load says what it is
+    if unpacked > MAX_MODEL_UNPACKED_BYTES:
+        raise InputError(f"photo model {path}: unpacks to {unpacked} bytes, more than the "
+                         f"{MAX_MODEL_UNPACKED_BYTES} this reads; refused")
+    return PhotoModel.load(path)
+
+
 @model_app.command("build")
 def model_build(
     cameras: Path = typer.Option(..., "--cameras", help="cameras.yaml of the vision contract."),
@@ -106,7 +126,6 @@ def recognize(
 
     from cellctl.config.cameras import load_cameras
     from cellctl.vision.io import read_image, read_pairs
-    from cellctl.vision.photomodel import PhotoModel
     from cellctl.vision.recognizer import Recognizer
 
     if pairs is None and (left is None or right is None):
@@ -116,7 +135,7 @@ def recognize(
     if pairs is not None and overlay_out is not None:
         raise InputError("--overlay draws one pair: use it with --left/--right")
     cams = load_cameras(cameras)
-    recognizer = Recognizer(cams, PhotoModel.load(model))
+    recognizer = Recognizer(cams, _load_model(model))
     if pairs is None:
         left_image, right_image = read_image(left, "left image"), read_image(right, "right image")
         result = recognizer.recognize(left_image, right_image, seed=seed)
@@ -149,11 +168,14 @@ def recognize(
         if json_out:
             emit_json(row)
         rows.append(row)
+    failed = [r for r in rows if "error" in r]
     if not json_out:
         _print_table(rows)
     else:
-        failed = sum("error" in r for r in rows)
-        err_console.print(f"{len(rows)} pairs, {failed} with errors")
+        err_console.print(f"{len(rows)} pairs, {len(failed)} with errors")
+    if failed:  # every row is out (the contract's per-pair errors); the exit code says some failed
+        raise InputError(f"{len(failed)} of {len(rows)} pairs failed (first: {failed[0].get('id', '')}: "
+                         f"{failed[0]['error']})")
 
 
 @plot_app.command("fitness")
@@ -171,13 +193,12 @@ def plot_fitness_command(
     from cellctl.config.cameras import load_cameras
     from cellctl.vision.draw import fitness_maps, plot_fitness
     from cellctl.vision.io import read_image
-    from cellctl.vision.photomodel import PhotoModel
     from cellctl.vision.recognizer import Recognizer
 
     if not (0 < span_mm <= 500):
         raise InputError(f"--span-mm must be in (0, 500], got {span_mm}")
     cams = load_cameras(cameras)
-    recognizer = Recognizer(cams, PhotoModel.load(model))
+    recognizer = Recognizer(cams, _load_model(model))
     left_image, right_image = read_image(left, "left image"), read_image(right, "right image")
     result = recognizer.recognize(left_image, right_image, seed=seed)
     pose = (result.x_mm, result.y_mm, result.z_mm, result.theta_deg)

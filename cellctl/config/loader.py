@@ -19,6 +19,7 @@ import yaml
 from pydantic import BaseModel, ValidationError
 
 from cellctl.errors import ConfigError
+from cellctl.filelimits import MAX_CONFIG_BYTES, read_bounded
 
 M = TypeVar("M", bound=BaseModel)
 
@@ -84,11 +85,10 @@ def format_validation_error(err: ValidationError, source: str, model: type[BaseM
 def load_yaml(path: str | Path) -> Any:
     """Read a YAML file; every failure becomes a ConfigError naming the file."""
     path = Path(path)
+    data = read_bounded(path, MAX_CONFIG_BYTES, error=ConfigError)  # /dev/zero, a 2 GB file: refused
     try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError as err:
-        raise ConfigError(f"{path}: file not found") from err
-    except (OSError, UnicodeDecodeError) as err:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as err:
         raise ConfigError(f"{path}: cannot read: {err}") from err
     try:
         return yaml.safe_load(text)

@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 
 from cellctl.errors import InputError
+from cellctl.filelimits import MAX_IMAGE_BYTES, MAX_PAIRS_BYTES, read_bounded
 
 # OpenCV allocates what the header announces (up to 2**30 pixels, 3 GiB) before
 # it finds the pixel data missing: a 600-byte JPEG announcing 15000 × 15000
@@ -75,12 +76,10 @@ def announced_size(data: bytes) -> tuple[int, int] | None:
 def read_image(path: str | Path, what: str = "image") -> np.ndarray:
     """An 8-bit BGR image (PNG/JPEG as OpenCV reads it); InputError names the file."""
     path = Path(path)
-    try:
-        data = np.fromfile(path, dtype=np.uint8)
-    except FileNotFoundError as err:
-        raise InputError(f"{what} {path}: file not found") from err
-    except (IsADirectoryError, PermissionError, OSError) as err:
-        raise InputError(f"{what} {path}: cannot read ({err.strerror or err})") from err
+    data = np.frombuffer(read_bounded(path, MAX_IMAGE_BYTES, what=what), dtype=np.uint8)
+    if data[:8].tobytes() != b"\x89PNG\r\n\x1a\n" and data[:3].tobytes() != b"\xff\xd8\xff":
+        # Only PNG and JPEG reach OpenCV (the vision contract's formats).
+        raise InputError(f"{what} {path}: not a readable image (PNG/JPEG expected)")
     size = announced_size(data)
     if size is not None and size[0] * size[1] > MAX_IMAGE_PIXELS:
         raise InputError(f"{what} {path}: header announces {size[0]} x {size[1]} pixels, "
@@ -90,8 +89,8 @@ def read_image(path: str | Path, what: str = "image") -> np.ndarray:
         raise InputError(f"{what} {path}: not a readable image (damaged PNG: {overrun})")
     try:
         image = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
-    except cv2.error as err:  # e.g. a header announcing more than CV_IO_MAX_IMAGE_PIXELS (2**30)
-        raise InputError(f"{what} {path}: not a readable image ({str(err).strip().splitlines()[-1][:120]})") from err
+    except cv2.error as err:  # OpenCV's assertion text stays in the chain, not in the message
+        raise InputError(f"{what} {path}: not a readable image (damaged PNG/JPEG data)") from err
     if image is None:
         raise InputError(f"{what} {path}: not a readable image (PNG/JPEG expected)")
     return image
@@ -102,10 +101,8 @@ def read_pairs(path: str | Path) -> list[dict]:
     ``{"id": ..., "error": ...}`` so that the batch goes on."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError as err:
-        raise InputError(f"pairs file {path}: file not found") from err
-    except (OSError, UnicodeDecodeError) as err:
+        text = read_bounded(path, MAX_PAIRS_BYTES, what="pairs file").decode("utf-8")
+    except UnicodeDecodeError as err:
         raise InputError(f"pairs file {path}: cannot read ({err})") from err
     pairs = []
     base = path.parent

@@ -95,9 +95,9 @@ def test_batch_keeps_order_and_survives_a_missing_image(capsys, files, model_pat
              {"id": "broken", "left": str(folder / "broken.png"), "right": str(folder / "R.png")},
              {"id": "empty", "left": "eL.png", "right": "eR.png"}]  # relative to the pairs file
     pairs.write_text("\n".join(json.dumps(line) for line in lines) + "\nnot json\n")
-    code, out, _ = run(capsys, "recognize", "--cameras", CAMERAS, "--model", str(model_path),
-                       "--pairs", str(pairs), "--json")
-    assert code == 0
+    code, out, err = run(capsys, "recognize", "--cameras", CAMERAS, "--model", str(model_path),
+                         "--pairs", str(pairs), "--json")
+    assert code == 2 and "3 of 5 pairs failed (first: gone:" in err  # every row out, then the exit code
     rows = [json.loads(line) for line in out.strip().splitlines()]
     assert [r["id"] for r in rows] == ["p1", "gone", "broken", "empty", "line 5"]
     assert rows[0]["found"] is True and rows[3]["found"] is False
@@ -121,7 +121,7 @@ def test_bad_inputs_exit_2_with_one_line(capsys, files, model_path, tmp_path, pr
     elif problem == "missing_image":
         args[6], expected = str(folder / "nowhere.png"), "nowhere.png: file not found"
     elif problem == "wrong_version":
-        import cellctl.vision.photomodel as pm
+        import cellctl.vision.model_file as pm
         from cellctl.vision.photomodel import PhotoModel
 
         model = PhotoModel.load(model_path)
