@@ -47,9 +47,10 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from cellctl.vision import kernels
 from cellctl.vision.camera import PinholeCamera
-from cellctl.vision.photomodel import (
-    DotSet, PhotoModel, belt_value, circular_difference_deg, glint_mask, remove_glints,
-)
+from cellctl.vision.glints import glint_mask, remove_glints
+from cellctl.vision.hue import circular_difference_deg
+from cellctl.vision.model_file import DotSet, PhotoModel
+from cellctl.vision.segmentation import belt_value
 from cellctl.vision.rectify import Rectifier, scaled_kernel
 
 
@@ -70,7 +71,7 @@ class FitnessConstants(BaseModel):
     hue_glint_size_px: int = Field(5, ge=0, description="glints smaller than this are removed before the hue votes")
     glint_size_px: int = Field(9, ge=0, description="... and before the refinement score (0: off)")
     glint_tophat_px: int = Field(15, ge=0, description="larger glints (white top-hat) weigh 0 in the NCC (0: off)")
-    glint_fraction: float = Field(0.6, gt=0, description="see photomodel.glint_mask")
+    glint_fraction: float = Field(0.6, gt=0, description="see glints.glint_mask")
     outline_step_mm: float = Field(3.0, gt=0, description="spacing of the outline points of the chamfer term")
     outline_truncation_px: float = Field(8.0, gt=0, description="chamfer distances are capped here")
     image_scale: float = Field(
@@ -137,6 +138,7 @@ class ImageFeatures:
     width: int
     height: int
     edge_distance: np.ndarray | None = None  # (H, W, 1) float32 px to the nearest belt/not-belt boundary, capped
+    belt_value: float = 0.0  # median HSV value of the belt (0–255): how much light this image got
 
     @classmethod
     def from_bgr(cls, image: np.ndarray, background_hue_deg: float, constants: FitnessConstants,
@@ -165,7 +167,7 @@ class ImageFeatures:
         if outside is not None:
             code[outside] = OUTSIDE
         return cls(code=code.ravel(), blurred=blurred, width=w, height=h,
-                   edge_distance=_edge_distance(code, background_hue_deg, constants, scale))
+                   edge_distance=_edge_distance(code, background_hue_deg, constants, scale), belt_value=belt)
 
 
 def _edge_distance(code: np.ndarray, background_hue_deg: float, constants: FitnessConstants,

@@ -36,7 +36,8 @@ from cellctl.config.cameras import CamerasConfig
 from cellctl.errors import InputError
 from cellctl.vision.camera import PinholeCamera
 from cellctl.vision.fitness import FitnessConstants, StereoScorer
-from cellctl.vision.photomodel import PhotoModel, check_image, circular_difference_deg
+from cellctl.vision.hue import circular_difference_deg
+from cellctl.vision.photomodel import PhotoModel, check_image
 from cellctl.vision.poses import pose4_to_matrix, pose6_to_matrix, wrap_deg
 from cellctl.vision.refine import RefineSettings, refine, refine_many, scaled_matrices, start_candidates
 from cellctl.vision.search.ga import PRESETS, GAConfig, GeneticSearch
@@ -281,7 +282,7 @@ class Recognizer:
         began = time.perf_counter()
         pose = self._ga_pose_to_4dof(ga.best)
         pose[3] = wrap_deg(pose[3])
-        scale, iterations, photometric = 1.0, 0, None
+        scale, iterations = 1.0, 0
         rs = self.settings.refine
         if rs.enabled:
             starts = start_candidates(

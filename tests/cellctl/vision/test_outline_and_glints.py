@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from cellctl.vision.fitness import StereoScorer, resample_outline
-from cellctl.vision.photomodel import build_photo_model, glint_mask
+from cellctl.vision.glints import glint_mask
+from cellctl.vision.photomodel import build_photo_model
 from cellctl.vision.poses import pose4_to_matrix, wrap_deg
 from cellctl.vision.recognizer import Recognizer
 

@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 
 from cellctl.errors import InputError
-from cellctl.vision.photomodel import (FORMAT_VERSION, ModelBuildSettings, PhotoModel, build_photo_model,
-                                       circular_difference_deg, circular_mean_deg)
+from cellctl.vision.hue import circular_difference_deg, circular_mean_deg
+from cellctl.vision.photomodel import FORMAT_VERSION, ModelBuildSettings, PhotoModel, build_photo_model
 from tests.cellctl.vision.synthetic import Item, Placement, render, texture
 
 D = 900.0
@@ -76,7 +76,7 @@ def test_npz_round_trip(model_camera, tmp_path):
 def test_other_format_version_and_garbage_are_input_errors(model_camera, tmp_path, monkeypatch):
     background, photo, _ = _photos(model_camera)
     model = build_photo_model(background, photo, model_camera, D)
-    import cellctl.vision.photomodel as pm
+    import cellctl.vision.model_file as pm
 
     monkeypatch.setattr(pm, "FORMAT_VERSION", FORMAT_VERSION + 1)
     model.save(tmp_path / "future.npz")
