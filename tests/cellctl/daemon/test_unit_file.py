@@ -1,5 +1,7 @@
-"""systemd/cellctl.service: ``systemd-analyze verify`` and the offline
-security exposure (target ≤ 2.0, the figure docs/install.md quotes)."""
+"""systemd/cellctl.service: ``systemd-analyze verify``, the offline security
+exposure (target ≤ 1.5, the figure docs/install.md quotes), the names it
+shares with the docs, and its system-call filter and MemoryDenyWriteExecute
+against what OpenCV's camera path does (traced with strace)."""
 
 from __future__ import annotations
 
@@ -27,13 +29,13 @@ def test_the_unit_verifies(tmp_path):
     assert "cellctl.service" not in result.stderr, result.stderr
 
 
-def test_the_exposure_score_is_at_most_2_and_matches_the_install_guide():
+def test_the_exposure_score_is_at_most_1_5_and_matches_the_install_guide():
     result = subprocess.run([ANALYZE, "security", "--offline=true", str(UNIT)],
                             capture_output=True, text=True, timeout=60)
     match = re.search(r"Overall exposure level for cellctl\.service: (\d+\.\d)", result.stdout)
     assert match, result.stdout[-500:] + result.stderr
     score = float(match.group(1))
-    assert score <= 2.0
+    assert score <= 1.5
     guide = (REPO / "docs" / "install.md").read_text()
     assert f"exposure level {score}" in guide, "docs/install.md quotes another exposure score"
 
@@ -46,5 +48,132 @@ def test_the_unit_has_the_required_settings():
     assert re.search(r"^WatchdogSec=\d+", text, re.M)
     assert re.search(r"^DeviceAllow=char-ttyUSB rw$", text, re.M)
     families = re.search(r"^RestrictAddressFamilies=(.*)$", text, re.M).group(1).split()
-    assert {"AF_UNIX", "AF_CAN"} <= set(families) and "AF_INET6" not in families
+    # AF_INET6: a device or metrics address that is IPv6, or a name resolving to ::1.
+    assert {"AF_UNIX", "AF_INET", "AF_INET6"} <= set(families)
+    dropin = (REPO / "systemd" / "socketcan.conf").read_text()
+    assert re.search(r"^RestrictAddressFamilies=AF_CAN$", dropin, re.M)  # socketcan, added by the drop-in
     assert "PrivateUsers=yes" not in text  # SO_PEERCRED needs the real uids
+
+
+def test_the_ledger_and_other_paths_are_the_same_in_the_unit_and_the_install_guide():
+    text = UNIT.read_text()
+    guide = (REPO / "docs" / "install.md").read_text()
+    for option in ("--ledger", "--socket", "--audit", "--config"):
+        path = re.search(rf"{option} (\S+)", text).group(1)
+        assert path in guide, f"docs/install.md does not name the unit's {option} {path}"
+    ledger = re.search(r"--ledger (\S+)", text).group(1)
+    named = set(re.findall(r"/var/lib/cellctl/[\w.]+", guide))
+    assert named == {ledger}, f"docs/install.md names {sorted(named)}, the unit {ledger}"
+
+
+STRACE = shutil.which("strace")
+# System calls outside the unit's filter that the camera path may make, each
+# checked to be harmless when refused: mbind (OpenBLAS's NUMA placement hint).
+TOLERATED_OUTSIDE = {"mbind"}
+
+# The camera path of drivers/camera/opencv.py with OpenCV alone: a video file
+# through CAP_ANY (FFmpeg), a V4L2 device that is not there, a still image,
+# and OpenCV's thread pool (parallel_for) on a frame.
+CAMERA_SNIPPET = """
+import sys, cv2, numpy as np
+video, still = sys.argv[1], sys.argv[2]
+params = [cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, 2000, cv2.CAP_PROP_READ_TIMEOUT_MSEC, 2000]
+capture = cv2.VideoCapture(video, cv2.CAP_ANY, params)
+assert capture.isOpened()
+frames = 0
+while True:
+    ok, frame = capture.read()
+    if not ok:
+        break
+    frames += 1
+    cv2.GaussianBlur(cv2.resize(frame, (1280, 960)), (31, 31), 5)
+capture.set(cv2.CAP_PROP_POS_FRAMES, 0)
+capture.release()
+missing = cv2.VideoCapture("/dev/video97", cv2.CAP_V4L2, params)
+assert not missing.isOpened()
+missing.release()
+assert cv2.imread(still, cv2.IMREAD_COLOR) is not None
+print("frames", frames, "threads", cv2.getNumThreads())
+"""
+
+
+def _expand(group: str, seen: set[str] | None = None) -> set[str]:
+    """The system calls of a systemd syscall group, nested groups expanded."""
+    seen = set() if seen is None else seen
+    if group in seen:
+        return set()
+    seen.add(group)
+    listing = subprocess.run([ANALYZE, "syscall-filter", group], capture_output=True, text=True, timeout=60)
+    assert listing.returncode == 0, listing.stderr
+    names: set[str] = set()
+    for line in listing.stdout.splitlines()[1:]:
+        item = line.strip()
+        if not item or item.startswith("#"):
+            continue
+        names |= _expand(item, seen) if item.startswith("@") else {item}
+    return names
+
+
+def _unit_filter() -> set[str]:
+    """The system calls the unit's SystemCallFilter= lines allow (allow list, then deny lists)."""
+    allowed: set[str] | None = None
+    for value in re.findall(r"^SystemCallFilter=(.*)$", UNIT.read_text(), re.M):
+        deny = value.startswith("~")
+        names: set[str] = set()
+        for item in value.lstrip("~").split():
+            names |= _expand(item) if item.startswith("@") else {item}
+        if deny:
+            allowed = (allowed or set()) - names
+        else:
+            allowed = (allowed or set()) | names
+    assert allowed, "the unit has no SystemCallFilter="
+    return allowed
+
+
+@pytest.mark.skipif(STRACE is None, reason="strace is not installed (apt-get install strace)")
+def test_the_camera_path_stays_inside_the_units_syscall_filter_and_memory_deny_write_execute(tmp_path):
+    import cv2
+    import numpy as np
+
+    video, still = tmp_path / "clip.avi", tmp_path / "still.png"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (320, 240))
+    for i in range(6):
+        writer.write(np.full((240, 320, 3), 40 * i, np.uint8))
+    writer.release()
+    cv2.imwrite(str(still), np.full((48, 64, 3), 90, np.uint8))
+    trace = tmp_path / "trace.txt"
+    script = tmp_path / "camera.py"
+    script.write_text(CAMERA_SNIPPET)
+    run = subprocess.run([STRACE, "-f", "-qq", "-o", str(trace), sys.executable, str(script), str(video), str(still)],
+                         capture_output=True, text=True, timeout=120)
+    if run.returncode != 0 and "ptrace" in run.stderr:
+        pytest.skip(f"strace cannot trace here: {run.stderr.strip()[:200]}")
+    assert run.returncode == 0 and "frames 6" in run.stdout, run.stderr[-2000:]
+    calls: dict[str, str] = {}
+    for line in trace.read_text().splitlines():
+        match = re.match(r"^\d+\s+([a-z_][a-z0-9_]*)\((.*)", line)
+        if match:
+            calls.setdefault(match.group(1), line)
+            name, args = match.groups()
+            # MemoryDenyWriteExecute (seccomp form, systemd 252): no W+X mapping, no PROT_EXEC added later.
+            if name == "mmap":
+                assert not ("PROT_WRITE" in args and "PROT_EXEC" in args), line
+            if name in ("mprotect", "pkey_mprotect"):
+                assert "PROT_EXEC" not in args, line
+            if name == "socket":
+                family = re.match(r"(AF_\w+)", args)
+                families = re.search(r"^RestrictAddressFamilies=(.*)$", UNIT.read_text(), re.M).group(1).split()
+                assert family is None or family.group(1) in families, line
+    assert len(calls) > 30, "the trace caught almost nothing"
+    allowed = _unit_filter()
+    assert {"openat", "read", "mmap", "ioctl"} <= allowed  # the groups expanded
+    # Calls outside the filter get EPERM in the unit (SystemCallErrorNumber=EPERM): the
+    # camera path must still work when they do.  Seen with OpenCV 4.x wheels: mbind, the
+    # NUMA hint of OpenBLAS's allocator (@resources), whose result it ignores.
+    outside = sorted(set(calls) - allowed)
+    assert set(outside) <= TOLERATED_OUTSIDE, {name: calls[name] for name in outside}
+    if outside:
+        again = subprocess.run([STRACE, "-f", "-qq", "-o", "/dev/null", "-e", f"inject={','.join(outside)}:error=EPERM",
+                                sys.executable, str(script), str(video), str(still)],
+                               capture_output=True, text=True, timeout=120)
+        assert again.returncode == 0 and again.stdout == run.stdout, again.stderr[-2000:]
