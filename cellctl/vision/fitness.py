@@ -139,6 +139,7 @@ class ImageFeatures:
     height: int
     edge_distance: np.ndarray | None = None  # (H, W, 1) float32 px to the nearest belt/not-belt boundary, capped
     belt_value: float = 0.0  # median HSV value of the belt (0–255): how much light this image got
+    noise_variance: np.ndarray | None = None  # (3,) DN² of the sensor noise left in ``blurred``, per channel
 
     @classmethod
     def from_bgr(cls, image: np.ndarray, background_hue_deg: float, constants: FitnessConstants,
@@ -146,6 +147,7 @@ class ImageFeatures:
         """Preprocess one (already rectified) image; ``scale`` converts the
         constants' full-resolution pixel sizes, ``outside`` marks pixels that see nothing."""
         h, w = image.shape[:2]
+        rectified = image
         hsv = cv2.cvtColor(remove_glints(image, scaled_kernel(constants.hue_glint_size_px, scale)), cv2.COLOR_BGR2HSV)
         belt = belt_value(hsv, background_hue_deg, constants.saturation_min)
         # Larger glints weigh 0 in the NCC: they move with the viewpoint, and on a
@@ -157,17 +159,42 @@ class ImageFeatures:
         # A ±2σ kernel (OpenCV's default is ±3σ): the tails add nothing but time.
         sigma = constants.blur_sigma_px * scale
         size = 2 * int(np.ceil(2.0 * sigma)) + 1
+        code = hue_codes(hsv, background_hue_deg, constants, belt)
+        noise = _blurred_noise_variance(rectified, code, background_hue_deg, constants, size, sigma)
         stacked = cv2.cvtColor(image, cv2.COLOR_BGR2BGRA)  # 10× faster than np.dstack
         stacked[..., 3] = weight
         if outside is not None:
             stacked[..., 3][outside] = 0
         # Kept in uint8 (a quarter of float32's memory: the samples stay in cache).
         blurred = cv2.GaussianBlur(stacked, (size, size), sigma)
-        code = hue_codes(hsv, background_hue_deg, constants, belt)
         if outside is not None:
             code[outside] = OUTSIDE
         return cls(code=code.ravel(), blurred=blurred, width=w, height=h,
-                   edge_distance=_edge_distance(code, background_hue_deg, constants, scale), belt_value=belt)
+                   edge_distance=_edge_distance(code, background_hue_deg, constants, scale), belt_value=belt,
+                   noise_variance=noise)
+
+
+def _blurred_noise_variance(image: np.ndarray, code: np.ndarray, background_hue_deg: float,
+                            constants: FitnessConstants, size: int, sigma: float) -> np.ndarray:
+    """Per channel, the variance (DN²) of the sensor noise that survives the
+    refinement's blur: Immerkær's estimator (J. Immerkær, "Fast noise variance
+    estimation", CVIU 1996: the mean |Laplacian difference| · sqrt(π/2) / 6)
+    over the belt's pixels (plain, so texture adds little), times Σ g² of the
+    blur kernel.  It falls with the light much more slowly than the signal."""
+    hue = np.arange(180, dtype=np.float32) * 2.0
+    on_belt = np.append(circular_difference_deg(hue, background_hue_deg) <= constants.outer_hue_tolerance_deg,
+                        [False, False])[code]
+    on_belt = cv2.erode(on_belt.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    if on_belt.sum() < 64:
+        return np.zeros(3)
+    laplacian = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
+    response = np.abs(cv2.filter2D(image.astype(np.float32), -1, laplacian))[on_belt]  # (K, 3)
+    sigma_raw = np.sqrt(np.pi / 2.0) / 6.0 * response.mean(axis=0)
+    g = cv2.getGaussianKernel(size, sigma).ravel()
+    # ×2: what the glint opening and the uint8 blur leave of white noise,
+    # measured against noiseless renders (sim_backends/scene); + 1/12 DN²:
+    # the rounding of ``blurred`` to uint8.
+    return (2.0 * sigma_raw**2 * float(np.sum(g**2)) ** 2 + 1.0 / 12.0).astype(np.float64)
 
 
 def _edge_distance(code: np.ndarray, background_hue_deg: float, constants: FitnessConstants,
@@ -294,13 +321,20 @@ class StereoScorer:
             return fitness, np.array(matched_fraction)
         return fitness
 
-    def photometric_score(self, T_hand_model: np.ndarray, features: tuple[ImageFeatures, ImageFeatures]) -> np.ndarray:
+    def photometric_score(self, T_hand_model: np.ndarray, features: tuple[ImageFeatures, ImageFeatures],
+                          noise_corrected: bool = False) -> np.ndarray:
         """Mean over cameras and channels of the NCC between model and image colours → (M,) in [−1, 1].
 
         Dots outside an image are left out and dots on a glint weigh 0 (the
         4th channel of ``blurred``); a camera's NCC is multiplied by the
-        fraction of dots it sees, so leaving the image is never rewarded."""
-        scores = [kernels.colour_ncc(T, self.points, intrinsics, feat.blurred, self.colours_centred, self.min_weight)
+        fraction of dots it sees, so leaving the image is never rewarded.
+        ``noise_corrected``: the image's sensor noise is taken off its colour
+        variance (:func:`kernels.colour_ncc`), so the score of the right pose
+        does not fall with the light."""
+        zero = np.zeros(3)
+        scores = [kernels.colour_ncc(T, self.points, intrinsics, feat.blurred, self.colours_centred, self.min_weight,
+                                     feat.noise_variance if noise_corrected and feat.noise_variance is not None
+                                     else zero)
                   for (T, intrinsics, _), feat in zip(self._cam_poses(T_hand_model), features)]
         return (scores[0] + scores[1]) / 2.0
 

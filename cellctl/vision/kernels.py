@@ -92,13 +92,18 @@ def hue_votes(T, points, intrinsics, width, height, code, inner_offset, inner_ta
 
 
 @njit(cache=True, nogil=True)
-def colour_ncc(T, points, intrinsics, blurred, colours, min_weight):
+def colour_ncc(T, points, intrinsics, blurred, colours, min_weight, noise_variance):
     """Per pose for one camera: the mean over B, G, R of the weighted NCC of
     model colours and image colours, times the fraction of dots in view (M,).
 
     ``blurred`` is (H, W, 4) uint8; weights are its 4th channel / 255 (0 on
     glints and off the sensor) for visible dots, 0 otherwise; a pose with less weight than
-    ``min_weight`` scores 0.  Sums in float64 (no cancellation)."""
+    ``min_weight`` scores 0.  Sums in float64 (no cancellation).
+
+    ``noise_variance`` (3,) DN² is taken off the image colours' variance
+    (Spearman's correction for attenuation: sensor noise lowers an NCC by
+    sqrt(signal / (signal + noise)), most in a dim image), at most down to a
+    quarter of it, so the score is at most doubled; zeros give the plain NCC."""
     fx, fy, cx, cy = intrinsics[0], intrinsics[1], intrinsics[2], intrinsics[3]
     height, width = blurred.shape[0], blurred.shape[1]
     M, N = T.shape[0], points.shape[0]
@@ -158,7 +163,9 @@ def colour_ncc(T, points, intrinsics, blurred, colours, min_weight):
         for c in range(3):
             s_a, s_b, s_aa, s_bb, s_ab = sums[5 * c], sums[5 * c + 1], sums[5 * c + 2], sums[5 * c + 3], sums[5 * c + 4]
             cov = s_ab - s_a * s_b / n
-            var = max(s_aa - s_a * s_a / n, 0.0) * max(s_bb - s_b * s_b / n, 0.0)
+            var_b = max(s_bb - s_b * s_b / n, 0.0)
+            var_b = max(var_b - n * noise_variance[c], 0.25 * var_b)
+            var = max(s_aa - s_a * s_a / n, 0.0) * var_b
             r = cov / (np.sqrt(var) + 1e-6)
             ncc += min(max(r, -1.0), 1.0)
         out[m] = ncc / 3.0 * seen / N

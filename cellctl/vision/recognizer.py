@@ -322,7 +322,8 @@ class Recognizer:
         variables = np.array([[pose[0], pose[1], pose[2], pose[3], 1.0]])
         T = scaled_matrices(variables, pose[2] / scale)[0]
         fitness, matched = self.scorer.hue_fitness(T, features, details=True)
-        photometric = float(self.scorer.photometric_score(T, features)[0])
+        # Noise-corrected: the NCC threshold then holds from 50 lx to 2000 lx.
+        photometric = float(self.scorer.photometric_score(T, features, noise_corrected=True)[0])
         normalized = float(fitness[0]) / self.scorer.max_fitness
         worse_matched = float(matched[:, 0].min())
         crit = self.settings.found

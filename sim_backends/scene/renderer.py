@@ -314,11 +314,15 @@ def render(cam: RenderCamera, scene: Scene, *, noise: bool = True) -> np.ndarray
     signal = np.multiply(albedo, _exposure_map(cam, scene.lighting), out=albedo)
     if noise:
         # Shot noise has variance DN / (e⁻ per DN); read noise adds READ_NOISE_DN².
-        sigma = cv2.sqrt(cv2.addWeighted(signal, 1.0 / ELECTRONS_PER_DN, signal, 0.0, READ_NOISE_DN ** 2))
-        normal = np.empty_like(signal)
+        # On one-channel views: OpenCV's scalars (addWeighted's gamma, randn's
+        # mean and σ) apply to the first channel only of a multi-channel array.
+        h, w = signal.shape[:2]
+        flat = signal.reshape(h, -1)
+        sigma = cv2.sqrt(cv2.addWeighted(flat, 1.0 / ELECTRONS_PER_DN, flat, 0.0, READ_NOISE_DN ** 2))
+        normal = np.empty_like(flat)
         cv2.setRNGSeed(int(np.random.default_rng([scene.seed & 0xFFFFFFFF, cam.seed_key]).integers(1, 2**31)))
         cv2.randn(normal, 0.0, 1.0)
-        signal += sigma * normal
+        flat += sigma * normal
     return cv2.convertScaleAbs(cv2.max(signal, 0.0))   # rounds and saturates at 255
 
 
