@@ -104,15 +104,8 @@ class BoardConfig(BaseModel):
 
 def load_board(path: str | Path) -> BoardConfig:
     """Load ``board.yaml``; a missing, oversized or malformed file is a ConfigError naming the key."""
+    from cellctl.calibration.files import check_size
+
     path = Path(path)
-    try:
-        size = path.stat().st_size
-    except FileNotFoundError as err:
-        raise ConfigError(f"board file {path}: file not found") from err
-    except OSError as err:
-        raise ConfigError(f"board file {path}: cannot read ({err.strerror or err})") from err
-    if not path.is_file():
-        raise ConfigError(f"board file {path}: not a regular file")
-    if size > MAX_BOARD_FILE_BYTES:
-        raise ConfigError(f"board file {path}: {size} bytes, more than the {MAX_BOARD_FILE_BYTES} a board file may have")
+    check_size(path, MAX_BOARD_FILE_BYTES, "board file", ConfigError)
     return load_model(path, BoardConfig)

@@ -34,7 +34,8 @@ class PairEntry:
     T_base_flange: np.ndarray | None
 
 
-def _check_size(path: Path, limit: int, what: str, error: type[Exception]) -> None:
+def check_size(path: Path, limit: int, what: str, error: type[Exception]) -> None:
+    """Refuse a missing, non-regular or larger than ``limit`` file before anything reads it."""
     try:
         size = path.stat().st_size
     except FileNotFoundError as err:
@@ -49,7 +50,7 @@ def _check_size(path: Path, limit: int, what: str, error: type[Exception]) -> No
 
 def load_cameras_bounded(path: str | Path) -> CamerasConfig:
     path = Path(path)
-    _check_size(path, MAX_SMALL_FILE_BYTES, "cameras file", ConfigError)
+    check_size(path, MAX_SMALL_FILE_BYTES, "cameras file", ConfigError)
     return load_cameras(path)
 
 
@@ -83,7 +84,7 @@ def read_pairs(path: str | Path, *, with_flange: bool) -> list[PairEntry]:
     """The lines of PAIRS.jsonl: ``{"left", "right"}`` and, for hand–eye,
     ``"T_base_flange"``; the first malformed line is an InputError naming it."""
     path = Path(path)
-    _check_size(path, MAX_PAIRS_FILE_BYTES, "pairs file", InputError)
+    check_size(path, MAX_PAIRS_FILE_BYTES, "pairs file", InputError)
     try:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as err:
@@ -121,7 +122,7 @@ def read_flange_to_hand(path: str | Path | None) -> np.ndarray:
     if path is None:
         return np.eye(4)
     path = Path(path)
-    _check_size(path, MAX_SMALL_FILE_BYTES, "flange-to-hand file", InputError)
+    check_size(path, MAX_SMALL_FILE_BYTES, "flange-to-hand file", InputError)
     try:
         value = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError) as err:

@@ -25,15 +25,26 @@ import numpy as np
 
 from cellctl.calibration.estimation import board_pose, hand_eye_opencv
 from cellctl.calibration.geometry import K_dist_to_intrinsics, invert, mean_pose, rotation_angle_deg, transform_points
+from cellctl.calibration.report import hand_motion_warnings
 from cellctl.calibration.refinement import HandEyeSolution, Observations, refine_board_pose, refine_hand_eye
-from cellctl.calibration.views import MAX_OUTLIER_ROUNDS, DropLog, PairDetections, outliers, require_pairs
+from cellctl.calibration.views import (
+    DropLog,
+    PairDetections,
+    ReprojectionRMS,
+    refine_without_outliers,
+    require_pairs,
+)
 from cellctl.config.cameras import CamerasConfig
+from cellctl.errors import InputError
 
 MIN_HAND_EYE_PAIRS = 4
+# Below this RMS rotation about the hand's second motion axis, T_hand_L is not fixed by the data
+# (AX = XB with rotations about one axis leaves a translation along it free).
+MIN_SECOND_AXIS_REFUSE_DEG = 1.0
 
 
 @dataclass(frozen=True)
-class HandEyeResult:
+class HandEyeResult(ReprojectionRMS):
     pairs: list[PairDetections]
     solution: HandEyeSolution
     T_base_hand: np.ndarray        # (n, 4, 4) of the pairs used
@@ -44,18 +55,6 @@ class HandEyeResult:
     translation_residual_mm: float
     T_L_R: np.ndarray
 
-    @property
-    def left_rms_px(self) -> float:
-        return float(np.sqrt(np.mean((self.solution.residuals_left ** 2).sum(axis=1))))
-
-    @property
-    def right_rms_px(self) -> float:
-        return float(np.sqrt(np.mean((self.solution.residuals_right ** 2).sum(axis=1))))
-
-    @property
-    def rms_px(self) -> float:
-        both = np.concatenate([self.solution.residuals_left, self.solution.residuals_right])
-        return float(np.sqrt(np.mean((both ** 2).sum(axis=1))))
 
     def cameras(self, cams: CamerasConfig) -> CamerasConfig:
         """CAMS.yaml with T_hand_L new and T_hand_R = T_hand_L · T_L_R (the rig kept)."""
@@ -78,35 +77,35 @@ def calibrate_hand_eye(pairs: list[PairDetections], cams: CamerasConfig, T_flang
                        dropped: DropLog, total: int, centre_B: np.ndarray) -> HandEyeResult:
     """Calibrate from pairs that carry ``T_base_flange``; ``centre_B`` is the board's centre in Σ_B."""
     require_pairs("hand-eye", len(pairs), MIN_HAND_EYE_PAIRS, total, dropped)
+    motion, _ = hand_motion_warnings(np.array([p.T_base_flange @ T_flange_hand for p in pairs]))
+    if motion["second_axis_rms_deg"] < MIN_SECOND_AXIS_REFUSE_DEG:
+        raise InputError(f"calibrate hand-eye: the hand turned {motion['max_rotation_deg']:.1f} deg at most and "
+                         f"{motion['second_axis_rms_deg']:.1f} deg (RMS) about a second axis between the pairs; "
+                         f"the hand-eye transform needs turns about two different axes")
     intr_left = K_dist_to_intrinsics(cams.left.K_array, cams.left.dist_array)
     intr_right = K_dist_to_intrinsics(cams.right.K_array, cams.right.dist_array)
     T_L_R = invert(cams.left.T_hand_cam_array) @ cams.right.T_hand_cam_array
     T_R_L = invert(T_L_R)
-    used = list(pairs)
-    T_base_hand = [p.T_base_flange @ T_flange_hand for p in used]
+    T_base_hand = [p.T_base_flange @ T_flange_hand for p in pairs]
     T_L_board = [refine_board_pose(p.left, p.right, intr_left, intr_right, T_R_L, board_pose(p.left, intr_left))
-                 for p in used]
+                 for p in pairs]
     T_hand_L = hand_eye_opencv(T_base_hand, T_L_board)
     T_base_board = mean_pose([H @ T_hand_L @ B for H, B in zip(T_base_hand, T_L_board)])
-    for round_ in range(MAX_OUTLIER_ROUNDS + 1):
-        left = Observations.stack([p.left for p in used])
-        right = Observations.stack([p.right for p in used])
-        solution = refine_hand_eye(left, right, intr_left, intr_right, T_R_L, np.asarray(T_base_hand),
-                                   T_hand_L, T_base_board)
-        left_rms = left.view_rms(solution.residuals_left, len(used))
-        right_rms = right.view_rms(solution.residuals_right, len(used))
-        bad = outliers(left_rms, right_rms) if round_ < MAX_OUTLIER_ROUNDS else []
-        if not bad:
-            break
-        bad_index = {i for i, _ in bad}
-        for i, reason in bad:
-            dropped.add(used[i].label, reason)
-        keep = [i for i in range(len(used)) if i not in bad_index]
-        used = [used[i] for i in keep]
-        T_base_hand = [T_base_hand[i] for i in keep]
-        T_L_board = [T_L_board[i] for i in keep]
-        require_pairs("hand-eye", len(used), MIN_HAND_EYE_PAIRS, total, dropped)
-        T_hand_L, T_base_board = solution.T_hand_L, solution.T_base_board
+
+    def refine(kept: list[int], previous):
+        start = (T_hand_L, T_base_board) if previous is None else (previous[0].T_hand_L, previous[0].T_base_board)
+        left = Observations.stack([pairs[i].left for i in kept])
+        right = Observations.stack([pairs[i].right for i in kept])
+        solution = refine_hand_eye(left, right, intr_left, intr_right, T_R_L,
+                                   np.asarray(T_base_hand)[kept], *start)
+        return (solution, left.view_rms(solution.residuals_left, len(kept)),
+                right.view_rms(solution.residuals_right, len(kept)))
+
+    kept, solution, left_rms, right_rms = refine_without_outliers("hand-eye", pairs, MIN_HAND_EYE_PAIRS, total,
+                                                                  dropped, refine)
+    used = [pairs[i] for i in kept]
+    T_base_hand = [T_base_hand[i] for i in kept]
+    T_L_board = [T_L_board[i] for i in kept]
     per_pair = [H @ solution.T_hand_L @ B for H, B in zip(T_base_hand, T_L_board)]
     rotation, translation = board_pose_spread(solution.T_base_board, per_pair, centre_B)
     return HandEyeResult(used, solution, np.asarray(T_base_hand), np.asarray(T_L_board), left_rms, right_rms,

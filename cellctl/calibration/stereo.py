@@ -17,14 +17,20 @@ import numpy as np
 from cellctl.calibration.estimation import calibrate_camera, initial_rig
 from cellctl.calibration.geometry import intrinsics_to_K_dist, invert, rotation_angle_deg
 from cellctl.calibration.refinement import Observations, StereoSolution, refine_stereo
-from cellctl.calibration.views import MAX_OUTLIER_ROUNDS, DropLog, PairDetections, outliers, require_pairs
+from cellctl.calibration.views import (
+    DropLog,
+    PairDetections,
+    ReprojectionRMS,
+    refine_without_outliers,
+    require_pairs,
+)
 from cellctl.config.cameras import CamerasConfig
 
 MIN_STEREO_PAIRS = 5
 
 
 @dataclass(frozen=True)
-class StereoResult:
+class StereoResult(ReprojectionRMS):
     pairs: list[PairDetections]   # the pairs used
     solution: StereoSolution
     left_view_rms: np.ndarray     # (n,) px per used pair
@@ -41,18 +47,6 @@ class StereoResult:
     def baseline_mm(self) -> float:
         return float(np.linalg.norm(self.solution.T_R_L[:3, 3]))
 
-    @property
-    def left_rms_px(self) -> float:
-        return float(np.sqrt(np.mean((self.solution.residuals_left ** 2).sum(axis=1))))
-
-    @property
-    def right_rms_px(self) -> float:
-        return float(np.sqrt(np.mean((self.solution.residuals_right ** 2).sum(axis=1))))
-
-    @property
-    def rms_px(self) -> float:
-        both = np.concatenate([self.solution.residuals_left, self.solution.residuals_right])
-        return float(np.sqrt(np.mean((both ** 2).sum(axis=1))))
 
     def cameras(self, cams: CamerasConfig) -> CamerasConfig:
         """CAMS.yaml with new intrinsics and the right camera placed by the rig
@@ -85,24 +79,22 @@ def calibrate_stereo(pairs: list[PairDetections], cams: CamerasConfig, dropped: 
                                                 cams.right.dist_array)
     T_R_L = initial_rig(T_L_board, T_R_board)
     per_view_rig = [TR @ invert(TL) for TL, TR in zip(T_L_board, T_R_board)]
-    used = list(pairs)
-    for round_ in range(MAX_OUTLIER_ROUNDS + 1):
-        left = Observations.stack([p.left for p in used])
-        right = Observations.stack([p.right for p in used])
-        solution = refine_stereo(left, right, intr_left, intr_right, T_R_L, np.asarray(T_L_board))
-        left_rms = left.view_rms(solution.residuals_left, len(used))
-        right_rms = right.view_rms(solution.residuals_right, len(used))
-        bad = outliers(left_rms, right_rms) if round_ < MAX_OUTLIER_ROUNDS else []
-        if not bad:
-            break
-        bad_index = {i for i, _ in bad}
-        for i, reason in bad:
-            dropped.add(used[i].label, reason)
-        keep = [i for i in range(len(used)) if i not in bad_index]
-        used = [used[i] for i in keep]
-        per_view_rig = [per_view_rig[i] for i in keep]
-        require_pairs("stereo", len(used), MIN_STEREO_PAIRS, total, dropped)
-        intr_left, intr_right, T_R_L = solution.intrinsics_left, solution.intrinsics_right, solution.T_R_L
-        T_L_board = [solution.T_L_board[i] for i in keep]
+
+    def refine(kept: list[int], previous):
+        if previous is None:
+            start = (intr_left, intr_right, T_R_L, np.asarray(T_L_board)[kept])
+        else:
+            last, positions = previous
+            start = (last.intrinsics_left, last.intrinsics_right, last.T_R_L, last.T_L_board[positions])
+        left = Observations.stack([pairs[i].left for i in kept])
+        right = Observations.stack([pairs[i].right for i in kept])
+        solution = refine_stereo(left, right, *start)
+        return (solution, left.view_rms(solution.residuals_left, len(kept)),
+                right.view_rms(solution.residuals_right, len(kept)))
+
+    kept, solution, left_rms, right_rms = refine_without_outliers("stereo", pairs, MIN_STEREO_PAIRS, total,
+                                                                  dropped, refine)
+    used = [pairs[i] for i in kept]
+    per_view_rig = [per_view_rig[i] for i in kept]
     rot_spread, trans_spread = _relative_pose_spread(solution.T_R_L, per_view_rig)
     return StereoResult(used, solution, left_rms, right_rms, rot_spread, trans_spread)

@@ -59,6 +59,30 @@ class DropLog:
         return shown + more
 
 
+class ReprojectionRMS:
+    """RMS figures of a result whose ``solution`` has ``residuals_left`` and ``residuals_right`` (N, 2) px."""
+
+    solution: object
+
+    @staticmethod
+    def _rms(*residuals: np.ndarray) -> float:
+        both = np.concatenate(residuals)
+        return float(np.sqrt(np.mean((both ** 2).sum(axis=1))))
+
+    @property
+    def left_rms_px(self) -> float:
+        return self._rms(self.solution.residuals_left)
+
+    @property
+    def right_rms_px(self) -> float:
+        return self._rms(self.solution.residuals_right)
+
+    @property
+    def rms_px(self) -> float:
+        """Over the corners of both cameras."""
+        return self._rms(self.solution.residuals_left, self.solution.residuals_right)
+
+
 def outliers(left_rms: np.ndarray, right_rms: np.ndarray) -> list[tuple[int, str]]:
     """Indices of outlier views with the reason, by the rule of this module."""
     worst = np.maximum(left_rms, right_rms)
@@ -70,6 +94,31 @@ def outliers(left_rms: np.ndarray, right_rms: np.ndarray) -> list[tuple[int, str
         found.append((int(i), f"outlier: reprojection RMS {worst[i]:.2f} px in the {side} image "
                                f"(limit {limit:.2f} px, {OUTLIER_FACTOR:g} x the median {median:.2f} px)"))
     return found
+
+
+def refine_without_outliers(command: str, pairs: list, minimum: int, total: int, dropped: DropLog, refine):
+    """Solve, drop the outlier views, solve again (at most MAX_OUTLIER_ROUNDS times).
+
+    ``refine(kept, previous)`` solves over ``pairs[i] for i in kept`` and
+    returns (solution, left_rms, right_rms) per kept view; ``previous`` is None
+    the first time, then (the last solution, the positions in it of the views
+    still kept), for the next start.  Returns (kept, solution, left_rms, right_rms).
+    """
+    kept = list(range(len(pairs)))
+    previous = None
+    for round_ in range(MAX_OUTLIER_ROUNDS + 1):
+        solution, left_rms, right_rms = refine(kept, previous)
+        bad = outliers(left_rms, right_rms) if round_ < MAX_OUTLIER_ROUNDS else []
+        if not bad:
+            break
+        for position, reason in bad:
+            dropped.add(pairs[kept[position]].label, reason)
+        bad_positions = {position for position, _ in bad}
+        positions = [j for j in range(len(kept)) if j not in bad_positions]
+        kept = [kept[j] for j in positions]
+        previous = (solution, positions)
+        require_pairs(command, len(kept), minimum, total, dropped)
+    return kept, solution, left_rms, right_rms
 
 
 def require_pairs(command: str, usable: int, minimum: int, total: int, dropped: DropLog) -> None:

@@ -17,7 +17,6 @@ from typing import Optional
 import typer
 
 from cellctl.cli.common import console, emit_json, err_console
-from cellctl.errors import InputError
 
 calibrate_app = typer.Typer(help="Calibrate the hand cameras from images of a ChArUco board.",
                             no_args_is_help=True)
@@ -35,10 +34,18 @@ def _rounded(values, digits: int = 6) -> list:
     return np.round(np.asarray(values, float), digits).tolist()
 
 
-def _views_table(title: str, labels: list[str], left_rms, right_rms, dropped) -> None:
+def _report(json_out: bool):
+    """Where the human report goes: stdout, or stderr when stdout carries the JSON."""
+    return err_console if json_out else console
+
+
+def _say(out, text: str) -> None:
+    out.print(text, markup=False, soft_wrap=True)
+
+
+def _views_table(out, title: str, labels: list[str], left_rms, right_rms, dropped) -> None:
     from rich.table import Table
 
-    out = err_console if _JSON_MODE[0] else console
     table = Table(title=title)
     for column in ("pair", "left RMS px", "right RMS px"):
         table.add_column(column, justify="right")
@@ -46,14 +53,32 @@ def _views_table(title: str, labels: list[str], left_rms, right_rms, dropped) ->
         table.add_row(label, f"{l_rms:.3f}", f"{r_rms:.3f}")
     out.print(table)
     for item in dropped.items:
-        out.print(f"dropped {item.label}: {item.reason}")
+        _say(out, f"dropped {item.label}: {item.reason}")
 
 
-_JSON_MODE = [False]
+def _finish(out, warnings: list[str], path: Path) -> None:
+    for warning in warnings:
+        _say(out, f"warning: {warning}")
+    _say(out, f"wrote {path}")
 
 
-def _say(text: str) -> None:
-    (err_console if _JSON_MODE[0] else console).print(text, markup=False, soft_wrap=True)
+def _rms_text(result) -> str:
+    return f"RMS {result.rms_px:.3f} px (left {result.left_rms_px:.3f}, right {result.right_rms_px:.3f})"
+
+
+def _used_text(result, dropped) -> str:
+    return f"{len(result.pairs)} pairs used, {len(dropped)} dropped"
+
+
+def _common_json(result, dropped) -> dict:
+    return {"rms_px": result.rms_px, "left_rms_px": result.left_rms_px, "right_rms_px": result.right_rms_px,
+            "pairs_used": len(result.pairs), "pairs_dropped": len(dropped),
+            "dropped": [d.as_dict() for d in dropped.items]}
+
+
+def _views_json(result) -> list[dict]:
+    return [{"pair": p.label, "left_rms_px": float(left), "right_rms_px": float(right)}
+            for p, left, right in zip(result.pairs, result.left_view_rms, result.right_view_rms)]
 
 
 def _prepare(board: Path, pairs: Path, cameras: Path, with_flange: bool):
@@ -84,18 +109,12 @@ def _coverage(cams, found, T_L_board, T_R_board):
 def _write_coverage(path: Optional[Path], cams, found) -> None:
     if path is None:
         return
-    import cv2
-
     from cellctl.calibration.report import coverage_picture
+    from cellctl.cli.vision import _write_image
 
     picture = coverage_picture([("left", tuple(cams.left.image_size), [p.left for p in found]),
                                 ("right", tuple(cams.right.image_size), [p.right for p in found])])
-    try:
-        ok = cv2.imwrite(str(path), picture)
-    except cv2.error as err:
-        raise InputError(f"--coverage {path}: cannot write the picture ({str(err).strip().splitlines()[-1]})") from err
-    if not ok:
-        raise InputError(f"--coverage {path}: cannot write the picture (unknown extension or folder missing)")
+    _write_image(path, picture)
 
 
 def _header(command: str, pairs: Path, used: int, rms: float) -> str:
@@ -119,7 +138,7 @@ def stereo(
     from cellctl.calibration.geometry import INTRINSIC_NAMES
     from cellctl.calibration.stereo import calibrate_stereo
 
-    _JSON_MODE[0] = json_out
+    out_console = _report(json_out)
     _, cams, entries, found, dropped = _prepare(board, pairs, cameras, with_flange=False)
     result = calibrate_stereo(found, cams, dropped, len(entries))
     sol = result.solution
@@ -129,31 +148,26 @@ def stereo(
     _write_coverage(coverage, cams, result.pairs)
     write_cameras(out, new, _header("stereo", pairs, len(result.pairs), result.rms_px))
 
-    _views_table("stereo calibration: reprojection per pair", [p.label for p in result.pairs],
+    _views_table(out_console, "stereo calibration: reprojection per pair", [p.label for p in result.pairs],
                  result.left_view_rms, result.right_view_rms, dropped)
     for name, intr, std in (("left", sol.intrinsics_left, sol.std_left), ("right", sol.intrinsics_right, sol.std_right)):
-        _say(f"{name}: fx {intr[0]:.2f} ± {std[0]:.2f}, fy {intr[1]:.2f} ± {std[1]:.2f}, "
+        _say(out_console, f"{name}: fx {intr[0]:.2f} ± {std[0]:.2f}, fy {intr[1]:.2f} ± {std[1]:.2f}, "
              f"cx {intr[2]:.2f} ± {std[2]:.2f}, cy {intr[3]:.2f} ± {std[3]:.2f} px; "
              f"dist {', '.join(f'{v:.5f}' for v in intr[4:])}")
-    _say(f"RMS {result.rms_px:.3f} px (left {result.left_rms_px:.3f}, right {result.right_rms_px:.3f}); "
-         f"baseline {result.baseline_mm:.2f} mm; per-view rig spread {result.rig_rotation_spread_deg:.3f} deg, "
-         f"{result.rig_translation_spread_mm:.2f} mm; {len(result.pairs)} pairs used, {len(dropped)} dropped")
-    for warning in warnings:
-        _say(f"warning: {warning}")
-    _say(f"wrote {out}")
+    _say(out_console, f"{_rms_text(result)}; baseline {result.baseline_mm:.2f} mm; per-view rig spread "
+         f"{result.rig_rotation_spread_deg:.3f} deg, {result.rig_translation_spread_mm:.2f} mm; "
+         f"{_used_text(result, dropped)}")
+    _finish(out_console, warnings, out)
     if json_out:
         emit_json({
-            "rms_px": result.rms_px, "left_rms_px": result.left_rms_px, "right_rms_px": result.right_rms_px,
-            "pairs_used": len(result.pairs), "pairs_dropped": len(dropped), "baseline_mm": result.baseline_mm,
-            "dropped": [d.as_dict() for d in dropped.items],
+            **_common_json(result, dropped), "baseline_mm": result.baseline_mm,
             "left": {"K": new.left.K, "dist": new.left.dist, "std": dict(zip(INTRINSIC_NAMES, _rounded(sol.std_left)))},
             "right": {"K": new.right.K, "dist": new.right.dist,
                       "std": dict(zip(INTRINSIC_NAMES, _rounded(sol.std_right)))},
             "T_L_R": _rounded(result.T_L_R, 9),
             "rig_rotation_spread_deg": result.rig_rotation_spread_deg,
             "rig_translation_spread_mm": result.rig_translation_spread_mm,
-            "views": [{"pair": p.label, "left_rms_px": float(lr), "right_rms_px": float(rr)}
-                      for p, lr, rr in zip(result.pairs, result.left_view_rms, result.right_view_rms)],
+            "views": _views_json(result),
             "coverage": figures, "warnings": warnings, "out": str(out),
             "rotation_std_deg": float(np.degrees(np.linalg.norm(sol.std_rig[:3]))),
         })
@@ -177,7 +191,7 @@ def hand_eye(
     from cellctl.calibration.hand_eye import calibrate_hand_eye
     from cellctl.calibration.report import hand_motion_warnings
 
-    _JSON_MODE[0] = json_out
+    out_console = _report(json_out)
     T_flange_hand = read_flange_to_hand(flange_to_hand)
     board_cfg, cams, entries, found, dropped = _prepare(board, pairs, cameras, with_flange=True)
     centre_B = np.array([0.5 * board_cfg.squares_x * board_cfg.square_mm,
@@ -192,29 +206,22 @@ def hand_eye(
     _write_coverage(coverage, cams, result.pairs)
     write_cameras(out, new, _header("hand-eye", pairs, len(result.pairs), result.rms_px))
 
-    _views_table("hand-eye calibration: reprojection per pair", [p.label for p in result.pairs],
+    _views_table(out_console, "hand-eye calibration: reprojection per pair", [p.label for p in result.pairs],
                  result.left_view_rms, result.right_view_rms, dropped)
     t = sol.T_hand_L[:3, 3]
-    _say(f"T_hand_cam left: t = ({t[0]:.2f}, {t[1]:.2f}, {t[2]:.2f}) mm "
+    _say(out_console, f"T_hand_cam left: t = ({t[0]:.2f}, {t[1]:.2f}, {t[2]:.2f}) mm "
          f"± ({', '.join(f'{v:.2f}' for v in sol.std_hand_L[3:])}) mm, rotation ± "
          f"{np.degrees(np.linalg.norm(sol.std_hand_L[:3])):.4f} deg")
-    _say(f"RMS {result.rms_px:.3f} px (left {result.left_rms_px:.3f}, right {result.right_rms_px:.3f}); "
-         f"board pose spread {result.rotation_residual_deg:.3f} deg, {result.translation_residual_mm:.2f} mm; "
-         f"{len(result.pairs)} pairs used, {len(dropped)} dropped")
-    for warning in warnings:
-        _say(f"warning: {warning}")
-    _say(f"wrote {out}")
+    _say(out_console, f"{_rms_text(result)}; board pose spread {result.rotation_residual_deg:.3f} deg, "
+         f"{result.translation_residual_mm:.2f} mm; {_used_text(result, dropped)}")
+    _finish(out_console, warnings, out)
     if json_out:
         emit_json({
             "rotation_residual_deg": result.rotation_residual_deg,
             "translation_residual_mm": result.translation_residual_mm,
-            "pairs_used": len(result.pairs), "pairs_dropped": len(dropped),
-            "T_base_board": _rounded(sol.T_base_board, 9),
-            "dropped": [d.as_dict() for d in dropped.items],
+            **_common_json(result, dropped), "T_base_board": _rounded(sol.T_base_board, 9),
             "T_hand_cam_left": new.left.T_hand_cam, "T_hand_cam_right": new.right.T_hand_cam,
-            "rms_px": result.rms_px, "left_rms_px": result.left_rms_px, "right_rms_px": result.right_rms_px,
-            "views": [{"pair": p.label, "left_rms_px": float(lr), "right_rms_px": float(rr)}
-                      for p, lr, rr in zip(result.pairs, result.left_view_rms, result.right_view_rms)],
+            "views": _views_json(result),
             "coverage": figures, "warnings": warnings, "out": str(out),
         })
 

@@ -151,3 +151,12 @@ def test_a_failed_run_leaves_an_existing_out_file_alone(scene, tmp_path, capsys)
     code, _, err = run(capsys, "calibrate", "stereo", "--board", scene.board, "--pairs", scene.stereo_pairs,
                        "--cameras", scene.nominal, "--out", tmp_path / "no_folder" / "out.yaml")
     assert code == 2 and "does not exist" in err and err.strip().count("\n") == 0
+
+
+def test_hand_eye_refuses_hand_motions_that_do_not_fix_it(scene, tmp_path, capsys):
+    """Every pair at the same flange pose (only the images differ): nothing fixes T_hand_cam."""
+    entries = absolute_lines(scene.hand_eye_pairs)
+    for entry in entries[1:]:
+        entry["T_base_flange"] = entries[0]["T_base_flange"]
+    line = refused(capsys, "hand-eye", scene, tmp_path, pairs=write_lines(tmp_path / "p.jsonl", entries))
+    assert "two different axes" in line
