@@ -30,7 +30,7 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 from cellctl.config.cameras import load_cameras  # noqa: E402
-from drivers.camera.base import StereoPair  # noqa: E402
+from drivers.camera import StereoPair  # noqa: E402
 from drivers.camera.opencv import OpenCVCamera  # noqa: E402
 from sim_backends.camera import SimCamera  # noqa: E402
 from sim_backends.camera_server import start_camera_server  # noqa: E402

@@ -14,6 +14,14 @@ link is closed so that a late answer can never be taken for the next request
 (Modbus RTU has no transaction id).  The next call reopens the link: that is
 the automatic reconnect when the device comes back.
 
+**Keep-alive.**  Both Modbus devices of the cell drop their outputs (the
+coupler) or stop the belt (the conveyor drive) when they see no request for a
+while: their communication-loss watchdog.  :meth:`ModbusTransport.start_keepalive`
+runs one daemon thread that sends a cheap request whenever the link has been
+quiet for ``period_s`` (while ``active()`` says it is needed), so the
+watchdog trips only when this process or the link is really gone.  One
+implementation for every Modbus driver; :meth:`ModbusTransport.close` joins it.
+
 Library exceptions become the DriverError tree:
 
 * no TCP connection / serial port → :class:`~drivers.errors.NotConnectedError`
@@ -34,13 +42,14 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from urllib.parse import parse_qs, urlsplit
 
 from drivers.errors import (
-    DriverConfigError,
     DeviceFaultError,
+    DriverConfigError,
+    DriverError,
     DriverTimeoutError,
     NotConnectedError,
     ProtocolError,
@@ -182,6 +191,68 @@ class ModbusTransport:
         self.last_traffic_s = 0.0  # monotonic time of the last good answer
         self.links_opened = 0  # counts new links: a device may need its parameters again
         self._log = get_logger(__name__, device=name, url=str(self.endpoint))
+        # Keep-alive (start_keepalive): failures counted, the last one kept until a request succeeds.
+        self.keepalive_failures = 0
+        self.last_keepalive_error: DriverError | None = None
+        self._keepalive_thread: threading.Thread | None = None
+        self._keepalive_stop = threading.Event()
+        self._keepalive_lock = threading.Lock()
+
+    @property
+    def quiet_for_s(self) -> float:
+        """Seconds since the device last answered."""
+        return time.monotonic() - self.last_traffic_s
+
+    # -- keep-alive ------------------------------------------------------------
+    def start_keepalive(self, period_s: float, request: Callable[[], object], *,
+                        active: Callable[[], bool] = lambda: True) -> None:
+        """Call ``request()`` (one cheap read) whenever ``active()`` and the link
+        has been quiet for ``period_s``; idempotent; no thread after :meth:`close`.
+
+        The thread wakes every ``min(period_s / 4, 25 ms)``, so a gap between
+        requests is at most ~1.25 ``period_s``.  A failed request is counted in
+        :attr:`keepalive_failures`, kept in :attr:`last_keepalive_error`, logged
+        once until it recovers, and the next try waits a period (no hammering a
+        dead link).
+        """
+        with self._keepalive_lock:
+            if self._keepalive_thread is not None or self._closed:
+                return
+            self._keepalive_stop.clear()
+            self._keepalive_thread = threading.Thread(
+                target=self._keepalive, args=(period_s, request, active), name=f"{self.name}-keepalive", daemon=True,
+            )
+            self._keepalive_thread.start()
+
+    def stop_keepalive(self) -> None:
+        """End the keep-alive thread and join it (the device's watchdog then acts)."""
+        self._keepalive_stop.set()
+        with self._keepalive_lock:
+            thread, self._keepalive_thread = self._keepalive_thread, None
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(timeout=5.0)
+
+    @property
+    def keepalive_running(self) -> bool:
+        return self._keepalive_thread is not None
+
+    def _keepalive(self, period_s: float, request: Callable[[], object], active: Callable[[], bool]) -> None:
+        while not self._keepalive_stop.wait(min(period_s / 4, 0.025)):
+            if not active() or self.quiet_for_s < period_s:
+                continue
+            try:
+                # No deadline of its own: waiting for the link lock means another
+                # request is feeding the watchdog anyway; the request bound applies.
+                request()
+                if self.last_keepalive_error is not None:
+                    self._log.info("modbus_keepalive_recovered")
+                self.last_keepalive_error = None
+            except DriverError as err:
+                self.keepalive_failures += 1
+                if self.last_keepalive_error is None:
+                    self._log.warning("modbus_keepalive_failed", error=str(err))
+                self.last_keepalive_error = err
+                self._keepalive_stop.wait(period_s)
 
     # -- link management ---------------------------------------------------
     def _trace_packet(self, sending: bool, data: bytes) -> bytes:
@@ -228,7 +299,8 @@ class ModbusTransport:
             self._client = None
 
     def close(self) -> None:
-        """Close the link; later calls raise NotConnectedError."""
+        """Stop the keep-alive and close the link; later calls raise NotConnectedError."""
+        self.stop_keepalive()
         with self._lock:
             self._closed = True
             self._drop_link()

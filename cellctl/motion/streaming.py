@@ -1,4 +1,4 @@
-"""Trajectories → the servo link's cyclic setpoint stream (drivers/servo/base.py).
+"""Trajectories → the servo link's cyclic setpoint stream (drivers/servo/cycle.py).
 
 :class:`MotionExecutor` is the one place where a planned motion meets the
 arm.  Before anything moves it checks the joint limits of the samples

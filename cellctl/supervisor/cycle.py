@@ -75,13 +75,13 @@ class Valves(Protocol):
 
 
 class ModelCamera(Protocol):
-    """:class:`drivers.camera.base.Camera` satisfies this."""
+    """:class:`drivers.camera.interface.Camera` satisfies this."""
 
     def grab(self, timeout_s: float | None = None) -> Any: ...
 
 
 class StereoCamera(Protocol):
-    """:class:`drivers.camera.base.StereoPair` satisfies this."""
+    """:class:`drivers.camera.stereo.StereoPair` satisfies this."""
 
     def grab_pair(self, timeout_s: float | None = None) -> tuple[Any, Any]: ...
 

@@ -11,7 +11,8 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 
 from drivers.errors import DriverConfigError
-from drivers.camera.base import Camera, StereoPair
+from drivers.camera.interface import Camera
+from drivers.camera.stereo import StereoPair
 from drivers.camera.config import CameraDeviceConfig, CamerasSection
 from drivers.registry import resolve
 

@@ -13,7 +13,7 @@
   a snapshot URL that ends after one image is fetched again on each grab.
 
 ``grab()``/``retrieve()`` map to :meth:`_trigger`/:meth:`_retrieve`, so a
-:class:`~drivers.camera.base.StereoPair` of two OpenCV cameras latches both
+:class:`~drivers.camera.stereo.StereoPair` of two OpenCV cameras latches both
 exposures before decoding either.
 
 Exposure: V4L2's ``CAP_PROP_EXPOSURE`` is in units of 100 µs when auto
@@ -30,7 +30,8 @@ import cv2
 import numpy as np
 
 from drivers.errors import NotConnectedError, ProtocolError
-from drivers.camera.base import Camera, RawFrame
+from drivers.camera.frames import RawFrame
+from drivers.camera.interface import Camera
 
 STILL_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".pgm", ".ppm"}
 V4L2_EXPOSURE_UNIT_S = 100e-6  # V4L2 exposure_absolute counts 100 µs steps

@@ -6,12 +6,19 @@ detection of photo-eyes, the stopping point of an index move, logging, and
 the **keep-alive** of the drive's communication-loss watchdog: with
 ``config.comm_timeout_s`` set, every run command (``start``/``index``) first
 writes it to the drive (holding register ``comm_timeout``), and while the belt
-is commanded to run a daemon thread (``cellctl-conveyor-keepalive``) reads the
+is commanded to run the backend's keep-alive (for Modbus the one of
+:meth:`drivers.modbus_transport.ModbusTransport.start_keepalive`) reads the
 status whenever the link has been quiet for ``keepalive_period_s``.  So the
 drive stops the belt (fault 0x7520) only when this process or the link is
 really gone: killed, closed without ``stop()``, or a link that stays down.
-``stop()`` ends the keep-alive *before* it writes, so a stop that fails on the
-link is backed by the drive's watchdog.  ``close()`` joins the thread.
+``stop()`` ends the keep-alive's requests *before* it writes, so a stop that
+fails on the link is backed by the drive's watchdog.
+
+Life cycle: the constructor opens nothing and starts no thread;
+:meth:`connect` opens the link and proves the drive answers (a status read);
+a request before it opens the link too, and after a loss the next request
+reopens it.  :meth:`close` ends the keep-alive and the link; the driver is a
+context manager (``with driver:`` = connect … close).
 
 **Edges the host did not see.**  A poll loop misses a short blocked beam when
 the host stalls (an item passing the eye between two polls), and an item is
@@ -21,10 +28,10 @@ are read from the drive's own edge counters, and :meth:`run_to_photo_eye`
 arms the drive to stop the belt itself on the edge; without them the driver
 polls the beam's level as before.
 
-A backend fills nine small hooks (``_read_status``, ``_read_photo_eyes``,
+A backend fills eight small hooks (``_read_status``, ``_read_photo_eyes``,
 ``_read_edge_counts``, ``_write_control``, ``_write_speed``,
-``_write_acceleration``, ``_write_comm_timeout``, ``_write_stop_at_eye``,
-``_quiet_for_s``) and ``_close_link``.
+``_write_acceleration``, ``_write_comm_timeout``, ``_write_stop_at_eye``),
+``_start_keepalive`` and ``_close_link``.
 
 Units are in the names: mm, mm/s, mm/s², seconds.
 """
@@ -32,12 +39,11 @@ Units are in the names: mm, mm/s, mm/s², seconds.
 from __future__ import annotations
 
 import math
-import threading
 import time
 from abc import ABC, abstractmethod
 from typing import Literal
 
-from drivers.errors import DeviceFaultError, DriverError, DriverTimeoutError, InvalidArgumentError, MotionAbortedError
+from drivers.errors import DeviceFaultError, DriverTimeoutError, InvalidArgumentError, MotionAbortedError
 from drivers.logs import get_logger
 from drivers.conveyor.codec import (
     ConveyorFault,
@@ -67,13 +73,8 @@ class ConveyorDriver(ABC):
         self.photo_eye_names: tuple[str, ...] = tuple(config.register_map.photo_eyes)
         self._speed_mm_s = 0.0
         self._log = get_logger(__name__, device=name)
-        self.keepalive_failures = 0
-        self.last_keepalive_error: DriverError | None = None
         self._belt_commanded = False  # a run command was sent and no stop since: keep the drive's watchdog fed
         self._closed = False
-        self._keepalive_lock = threading.Lock()
-        self._keepalive_stop = threading.Event()
-        self._keepalive_thread: threading.Thread | None = None
 
     # ---- hooks a backend fills ---------------------------------------------
     @abstractmethod
@@ -104,23 +105,29 @@ class ConveyorDriver(ABC):
         """Holding register comm_timeout (10 ms per count, 0 = off)."""
 
     @abstractmethod
-    def _quiet_for_s(self) -> float:
-        """Seconds since the drive last answered."""
+    def _start_keepalive(self) -> None:
+        """Start reading the status (``_read_status``) whenever the link has been
+        quiet for ``keepalive_period_s`` while :attr:`belt_commanded`; idempotent."""
 
     @abstractmethod
-    def _close_link(self) -> None: ...
+    def _close_link(self) -> None:
+        """End the keep-alive and close the link."""
 
-    # ---- life cycle: the keep-alive ---------------------------------------------
+    # ---- life cycle ---------------------------------------------------------------
+    @property
+    def belt_commanded(self) -> bool:
+        """A run command was sent and no stop since: the keep-alive feeds the drive's watchdog."""
+        return self._belt_commanded and not self._closed
+
+    def connect(self) -> None:
+        """Open the link and prove the drive answers (one status read)."""
+        self._read_status(self._call_deadline())
+
     def close(self) -> None:
         """Stop the keep-alive and close the link (a belt left running is then
         stopped by the drive's watchdog after comm_timeout_s)."""
         self._closed = True
         self._belt_commanded = False
-        self._keepalive_stop.set()
-        with self._keepalive_lock:
-            thread, self._keepalive_thread = self._keepalive_thread, None
-        if thread is not None:
-            thread.join(timeout=5.0)
         self._close_link()
 
     def _comm_timeout_counts(self) -> int:
@@ -140,31 +147,8 @@ class ConveyorDriver(ABC):
                 f"{self.config.register_map.comm_timeout} (set comm_timeout_s: null if it has no communication watchdog)",
                 device=self.name,
             ) from err
-        with self._keepalive_lock:
-            if self._keepalive_thread is None and not self._closed:
-                self._keepalive_stop.clear()
-                self._keepalive_thread = threading.Thread(
-                    target=self._keepalive, name=f"cellctl-{self.name}-keepalive", daemon=True
-                )
-                self._keepalive_thread.start()
-
-    def _keepalive(self) -> None:
-        period = self.config.keepalive_period_s
-        # Wake often enough that a gap is at most ~1.25 periods (3 periods ≤ comm_timeout_s).
-        while not self._keepalive_stop.wait(min(period / 4, 0.025)):
-            if not self._belt_commanded or self._quiet_for_s() < period:
-                continue
-            try:
-                self._read_status(None)
-                if self.last_keepalive_error is not None:
-                    self._log.info("conveyor_keepalive_recovered")
-                self.last_keepalive_error = None
-            except DriverError as err:
-                self.keepalive_failures += 1
-                if self.last_keepalive_error is None:
-                    self._log.warning("conveyor_keepalive_failed", error=str(err))
-                self.last_keepalive_error = err
-                self._keepalive_stop.wait(period)  # do not hammer a dead link
+        if not self._closed:
+            self._start_keepalive()
 
     def _run_command(self, *, reverse: bool, deadline: float | None, stop_at_eye: int | None = None) -> None:
         """The run bit, with the watchdog armed; a failed write ends the keep-alive
@@ -193,6 +177,7 @@ class ConveyorDriver(ABC):
             raise
 
     def __enter__(self) -> "ConveyorDriver":
+        self.connect()
         return self
 
     def __exit__(self, *exc) -> None:

@@ -12,7 +12,6 @@ drivers.errors.NotConnectedError: conveyor: read input registers 0..4: cannot co
 from __future__ import annotations
 
 import threading
-import time
 
 from drivers.errors import DriverError
 from drivers.conveyor import codec
@@ -47,8 +46,17 @@ class ModbusConveyor(ConveyorDriver):
     def _close_link(self) -> None:
         self.transport.close()
 
-    def _quiet_for_s(self) -> float:
-        return time.monotonic() - self.transport.last_traffic_s
+    def _start_keepalive(self) -> None:
+        self.transport.start_keepalive(self.config.keepalive_period_s, lambda: self._read_status(None),
+                                       active=lambda: self.belt_commanded)
+
+    @property
+    def keepalive_failures(self) -> int:
+        return self.transport.keepalive_failures
+
+    @property
+    def last_keepalive_error(self) -> DriverError | None:
+        return self.transport.last_keepalive_error
 
     def _configure_new_link(self) -> None:
         """comm_timeout on a link that has just answered for the first time."""

@@ -6,26 +6,33 @@ Outputs and inputs are named (``config.outputs`` / ``config.inputs``, e.g.
 ``estop_healthy``, ``door_closed``, ``start_button``, ``reset_button``).
 Pads are numbered 1-4.
 
-The base class owns name and range checks, timeouts, logging and the
-**keep-alive**: the coupler drops every output to its safe state when it sees
-no request for ``watchdog_s``; a daemon thread (``cellctl-io-keepalive``)
-reads the inputs whenever the link has been quiet for
-``keepalive_period_s``, so the watchdog trips only when this process or the
-link is really gone.  ``close()`` stops and joins it.
+The base class owns name and range checks, timeouts and logging.  The
+**keep-alive** is the backend's (for Modbus the one of
+:meth:`drivers.modbus_transport.ModbusTransport.start_keepalive`): the
+coupler drops every output to its safe state when it sees no request for
+``watchdog_s``, so the inputs are read whenever the link has been quiet for
+``keepalive_period_s`` and the watchdog trips only when this process or the
+link is really gone.
 
-A backend fills ``_read_bits``, ``_write_bits``, ``_quiet_for_s`` and
+Life cycle: the constructor opens nothing and starts no thread;
+:meth:`connect` opens the link, proves the coupler answers (an input read)
+and starts the keep-alive; a request before it does the same (the first
+request opens the link).  :meth:`close` ends the keep-alive (the coupler's
+watchdog then makes the outputs safe) and the link; ``with io:`` = connect …
+close.
+
+A backend fills ``_read_bits``, ``_write_bits``, ``_start_keepalive`` and
 ``_close_link``.
 """
 
 from __future__ import annotations
 
 import math
-import threading
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Iterable, Mapping
 
-from drivers.errors import DriverError, DriverTimeoutError, InvalidArgumentError
+from drivers.errors import DriverTimeoutError, InvalidArgumentError
 from drivers.logs import get_logger
 from drivers.io import codec
 from drivers.io.codec import IOInputs
@@ -43,13 +50,7 @@ class DigitalIO(ABC):
         self._input_first, self._input_count = codec.block(config.inputs)
         self._output_first, self._output_count = codec.block(config.outputs)
         self._log = get_logger(__name__, device=name)
-        self.keepalive_failures = 0
-        self.last_keepalive_error: DriverError | None = None
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        if keepalive:
-            self._thread = threading.Thread(target=self._keepalive, name=f"cellctl-{name}-keepalive", daemon=True)
-            self._thread.start()
+        self.keepalive = keepalive  # False: no keep-alive (tools that take the coupler's watchdog trip)
 
     # ---- hooks ---------------------------------------------------------------
     @abstractmethod
@@ -60,45 +61,35 @@ class DigitalIO(ABC):
     def _write_bits(self, values_by_address: Mapping[int, bool], deadline: float | None) -> None: ...
 
     @abstractmethod
-    def _quiet_for_s(self) -> float:
-        """Seconds since the last answered request."""
+    def _start_keepalive(self) -> None:
+        """Start reading the inputs whenever the link has been quiet for
+        ``keepalive_period_s``; idempotent; called only when :attr:`keepalive`."""
 
     @abstractmethod
-    def _close_link(self) -> None: ...
+    def _close_link(self) -> None:
+        """End the keep-alive and close the link."""
 
     # ---- life cycle ------------------------------------------------------------
+    def connect(self) -> None:
+        """Open the link, prove the coupler answers (an input read), start the keep-alive."""
+        self._read_bits("inputs", self._input_first, self._input_count,
+                        time.monotonic() + self.config.timeout_s * (self.config.retries + 1))
+        self._keep_watchdog_fed()
+
     def close(self) -> None:
         """Stop the keep-alive (the coupler's watchdog then makes the outputs safe) and close the link."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
-            self._thread = None
         self._close_link()
 
     def __enter__(self) -> "DigitalIO":
+        self.connect()
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def _keepalive(self) -> None:
-        period = self.config.keepalive_period_s
-        while not self._stop.wait(min(period / 2, 0.05)):
-            if self._quiet_for_s() < period:
-                continue
-            try:
-                # No deadline of its own: waiting for the link lock means another
-                # request is feeding the watchdog anyway; the request bound applies.
-                self._read_bits("inputs", self._input_first, self._input_count, None)
-                if self.last_keepalive_error is not None:
-                    self._log.info("io_keepalive_recovered")
-                self.last_keepalive_error = None
-            except DriverError as err:
-                self.keepalive_failures += 1
-                if self.last_keepalive_error is None:
-                    self._log.warning("io_keepalive_failed", error=str(err))
-                self.last_keepalive_error = err
-                self._stop.wait(period)  # do not hammer a dead link
+    def _keep_watchdog_fed(self) -> None:
+        if self.keepalive:
+            self._start_keepalive()
 
     # ---- checks ----------------------------------------------------------------
     def _output_address(self, name: str) -> int:
@@ -127,6 +118,7 @@ class DigitalIO(ABC):
         All requests of the call share one deadline, timeout_s × (retries + 1).
         """
         by_address = {self._output_address(name): bool(on) for name, on in values.items()}
+        self._keep_watchdog_fed()
         self._write_bits(by_address, time.monotonic() + self.config.timeout_s * (self.config.retries + 1))
         self._log.info("io_outputs", **{name: bool(on) for name, on in values.items()})
 
@@ -135,6 +127,7 @@ class DigitalIO(ABC):
         self.set_outputs({f"valve_{pad}": on for pad in self._pads(pads)})
 
     def read_inputs(self) -> IOInputs:
+        self._keep_watchdog_fed()
         bits = self._read_bits("inputs", self._input_first, self._input_count, None)
         return codec.decode_inputs(self.config.inputs, self._input_first, bits)
 

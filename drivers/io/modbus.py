@@ -5,9 +5,9 @@ Outputs are coils (FC 1 read, FC 5/15 write), inputs are discrete inputs (FC 2).
 
 from __future__ import annotations
 
-import time
 from collections.abc import Mapping
 
+from drivers.errors import DriverError
 from drivers.io import codec
 from drivers.io.base import DigitalIO
 from drivers.io.config import IOConfig
@@ -18,12 +18,11 @@ class ModbusDigitalIO(DigitalIO):
     """The coupler behind ``config.url``; the link opens on first use and reopens after a loss."""
 
     def __init__(self, config: IOConfig, *, name: str = "io", keepalive: bool = True) -> None:
-        # The transport exists before the base class starts the keep-alive thread.
+        super().__init__(config, name=name, keepalive=keepalive)
         self.transport = ModbusTransport(
             config.url, device_id=config.device_id, timeout_s=config.timeout_s,
             retries=config.retries, name=name,
         )
-        super().__init__(config, name=name, keepalive=keepalive)
 
     def _read_bits(self, table, first, count, deadline):
         if table == "inputs":
@@ -34,8 +33,18 @@ class ModbusDigitalIO(DigitalIO):
         for first, values in codec.runs(values_by_address):
             self.transport.write_coils(first, values, deadline)
 
-    def _quiet_for_s(self) -> float:
-        return time.monotonic() - self.transport.last_traffic_s
+    def _start_keepalive(self) -> None:
+        first, count = self._input_first, self._input_count
+        self.transport.start_keepalive(self.config.keepalive_period_s,
+                                       lambda: self.transport.read_discrete_inputs(first, count, None))
+
+    @property
+    def keepalive_failures(self) -> int:
+        return self.transport.keepalive_failures
+
+    @property
+    def last_keepalive_error(self) -> DriverError | None:
+        return self.transport.last_keepalive_error
 
     def _close_link(self) -> None:
         self.transport.close()

@@ -38,7 +38,7 @@ from drivers.errors import (
     ProtocolError,
 )
 from drivers.servo import cia402 as c
-from drivers.servo.base import ServoLink
+from drivers.servo.link import ServoLink
 from drivers.servo.config import ServoConfig
 from drivers.servo.dictionary import build_object_dictionary, encode_value
 
@@ -144,7 +144,7 @@ class _BusErrorListener(can.Listener):
 
 
 class CanopenServoLink(ServoLink):
-    """The seven PA-10 drives as canopen RemoteNodes; see :mod:`drivers.servo.base`."""
+    """The seven PA-10 drives as canopen RemoteNodes; see :mod:`drivers.servo.link`."""
 
     def __init__(self, config: ServoConfig | None = None, *, clock=None) -> None:
         super().__init__(config, clock=clock)
@@ -307,7 +307,7 @@ class CanopenServoLink(ServoLink):
             raise
         self._configured = True
         self._supervisor_stop.clear()
-        self._supervisor = threading.Thread(target=self._supervise, name="cellctl-servo-supervisor", daemon=True)
+        self._supervisor = threading.Thread(target=self._supervise, name="servo-supervisor", daemon=True)
         self._supervisor.start()
 
     def _close(self) -> None:

@@ -158,7 +158,7 @@ def _exercise(server: HostileServer, health: bytes, frame: bytes | None) -> None
     camera = SimCamera("left", server.url, timeout_s=TIMEOUT_S, open_timeout_s=TIMEOUT_S)
     t0 = time.monotonic()
     try:
-        camera.open()
+        camera.connect()
         got = camera.grab()
     except CAMERA_ERRORS:
         pass

@@ -13,7 +13,7 @@ import pytest
 
 from cellctl.config.cameras import load_cameras
 from cellctl.errors import DeviceFaultError, NotConnectedError
-from drivers.camera.base import BlackFrameError, FrozenFrameError, StereoPair
+from drivers.camera import BlackFrameError, FrozenFrameError, StereoPair
 from sim_backends.camera import SimCamera
 from sim_backends.camera_server import CellGeometry, FrameRenderer, FrameServer, start_camera_server
 from sim_backends.clock import SimClock
@@ -172,13 +172,13 @@ def test_bad_fault_requests_are_refused_with_a_reason(server, body, match):
 
 def test_an_unknown_camera_is_a_device_fault(server):
     with pytest.raises(DeviceFaultError, match="has no camera 'top'"):
-        sim_camera("top", server.url).open()
+        sim_camera("top", server.url).connect()
 
 
 def test_the_client_reconnects_when_the_server_comes_back_on_its_port(plant):
     first = start_camera_server(plant, CALIBRATION)
     port = first.port
-    camera = sim_camera("model", first.url).open()
+    camera = sim_camera("model", first.url).connect()
     try:
         assert camera.grab().ok
         first.close()

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from cellctl.config.cameras import load_cameras
-from drivers.camera.base import Camera
+from drivers.camera import Camera
 from drivers.registry import resolve
 
 REPO = Path(__file__).resolve().parents[3]

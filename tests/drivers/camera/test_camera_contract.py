@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from drivers.errors import NotConnectedError, ProtocolError
-from drivers.camera.base import Frame, StereoPair
+from drivers.camera import Frame, StereoPair
 
 
 def test_grab_returns_a_checked_bgr_frame_of_the_configured_size(backend):
@@ -44,12 +44,12 @@ def test_grab_on_a_closed_camera_is_not_connected_and_reopen_works(backend):
     camera = backend.make("left")
     with pytest.raises(NotConnectedError, match="closed"):
         camera.grab()
-    camera.open()
+    camera.connect()
     first = camera.grab()
     camera.close()
     with pytest.raises(NotConnectedError):
         camera.grab()
-    camera.open()
+    camera.connect()
     try:
         assert camera.grab().sequence > first.sequence
     finally:

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from drivers.errors import DeviceFaultError, DriverError, DriverTimeoutError, NotConnectedError, ProtocolError
-from drivers.camera.base import BlackFrameError, Camera, FrozenFrameError, RawFrame, StereoPair
+from drivers.camera import BlackFrameError, Camera, FrozenFrameError, RawFrame, StereoPair
 from drivers.registry import resolve
 
 from .conftest import noise_frames, write_video
@@ -25,20 +25,20 @@ OpenCVCamera = resolve("camera", "opencv")
 def test_a_missing_v4l2_device_is_not_connected(source):
     camera = OpenCVCamera("model", source)
     with pytest.raises(NotConnectedError, match="no camera device"):
-        camera.open()
+        camera.connect()
     assert not camera.connected
 
 
 def test_a_missing_file_is_not_connected(tmp_path):
     with pytest.raises(NotConnectedError, match="not found"):
-        OpenCVCamera("model", str(tmp_path / "absent.avi")).open()
+        OpenCVCamera("model", str(tmp_path / "absent.avi")).connect()
 
 
 def test_a_file_that_is_not_a_video_is_not_connected(tmp_path):
     bogus = tmp_path / "bogus.avi"
     bogus.write_bytes(b"this is no video" * 10)
     with pytest.raises(NotConnectedError, match="cannot decode"):
-        OpenCVCamera("model", str(bogus)).open()
+        OpenCVCamera("model", str(bogus)).connect()
 
 
 def test_the_end_of_a_video_without_loop_is_not_connected(tmp_path):
@@ -144,7 +144,7 @@ def test_a_hung_backend_times_out_and_does_not_block_the_caller():
         release.wait(5.0)
         return RawFrame(lit(0), 0.0, 1)
 
-    camera = Scripted(script=[hang, RawFrame(lit(1), 0.0, 2)], timeout_s=0.2).open()
+    camera = Scripted(script=[hang, RawFrame(lit(1), 0.0, 2)], timeout_s=0.2).connect()
     try:
         start = time.monotonic()
         with pytest.raises(DriverTimeoutError, match="no answer within 0.2 s"):
@@ -242,7 +242,7 @@ def free_port() -> int:
 def test_sim_camera_with_no_server_is_not_connected():
     camera = SimCamera("left", f"http://127.0.0.1:{free_port()}")
     with pytest.raises(NotConnectedError, match="not reachable"):
-        camera.open()
+        camera.connect()
 
 
 @pytest.mark.parametrize(
@@ -255,7 +255,7 @@ def test_sim_camera_with_no_server_is_not_connected():
 def test_sim_camera_garbage_replies_are_protocol_errors(reply, match):
     with raw_server(reply) as url:
         with pytest.raises(ProtocolError, match=match):
-            SimCamera("left", url).open()
+            SimCamera("left", url).connect()
 
 
 def test_sim_camera_body_that_is_not_a_png_is_a_protocol_error():
@@ -269,5 +269,5 @@ def test_sim_camera_silent_server_times_out():
         camera = SimCamera("left", url, timeout_s=0.2, open_timeout_s=0.2)
         start = time.monotonic()
         with pytest.raises(DriverTimeoutError, match="0.2 s"):
-            camera.open()
+            camera.connect()
         assert time.monotonic() - start < 1.5

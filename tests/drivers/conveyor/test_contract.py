@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from drivers.errors import DeviceFaultError, DriverTimeoutError, InvalidArgumentError, MotionAbortedError
+from drivers.errors import DeviceFaultError, DriverTimeoutError, InvalidArgumentError, MotionAbortedError, NotConnectedError
 from drivers.conveyor.base import ConveyorDriver
 from drivers.conveyor.codec import FAULT_CODES
 
@@ -279,3 +279,22 @@ def test_a_drive_that_lacks_the_registers_says_which_setting_to_change(make_driv
     with pytest.raises(DeviceFaultError, match=r"refuses register_map.stop_at_eye=30 \(set stop_at_eye: null"):
         no_stop.start(100.0)
     assert not plant.belt.run
+
+
+def test_construction_is_cheap_and_connect_proves_the_drive(make_driver):
+    before = set(threading.enumerate())
+    conveyor = make_driver()
+    assert set(threading.enumerate()) == before and conveyor.transport.links_opened == 0
+    conveyor.connect()
+    assert conveyor.transport.links_opened == 1
+    assert not conveyor.transport.keepalive_running  # only while the belt is commanded to run
+    conveyor.close()
+    with pytest.raises(NotConnectedError, match="closed"):
+        conveyor.status()
+
+
+def test_the_context_manager_connects_and_closes(make_driver):
+    with make_driver() as conveyor:
+        assert conveyor.transport.links_opened == 1
+    with pytest.raises(NotConnectedError, match="closed"):
+        conveyor.status()

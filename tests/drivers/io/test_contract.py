@@ -3,11 +3,12 @@ each against the simulated coupler serving the plant's pneumatics and safety inp
 
 from __future__ import annotations
 
+import threading
 import time
 
 import pytest
 
-from drivers.errors import DriverTimeoutError, InvalidArgumentError
+from drivers.errors import DriverTimeoutError, InvalidArgumentError, NotConnectedError
 from drivers.io.base import DigitalIO
 from sim_backends.plant.items import box_centre_mm
 
@@ -170,3 +171,23 @@ def test_safe_state_can_keep_the_valves_of_a_held_item(io, plant):
     assert outputs["valve_1"] and outputs["valve_2"] and outputs["compressor"] and not outputs["buzzer"]
     with pytest.raises(InvalidArgumentError, match="unknown output 'valve_7'"):
         io.safe_state(keep=("valve_7",))
+
+
+def test_construction_is_cheap_and_connect_starts_the_keepalive(make_io, plant):
+    before = set(threading.enumerate())
+    io = make_io(keepalive=True)
+    assert set(threading.enumerate()) == before  # no thread, no link until connect() or a request
+    assert not io.transport.keepalive_running
+    io.connect()  # proves the coupler answers
+    assert io.transport.keepalive_running and io.transport.links_opened == 1
+    io.close()
+    assert not io.transport.keepalive_running
+    with pytest.raises(NotConnectedError, match="closed"):
+        io.read_inputs()
+
+
+def test_the_context_manager_connects_and_closes(make_io):
+    with make_io(keepalive=True) as io:
+        assert io.transport.keepalive_running
+        assert io.read_inputs().estop_healthy in (True, False)
+    assert not io.transport.keepalive_running

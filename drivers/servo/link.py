@@ -16,32 +16,6 @@ Usage (the motion engineer's view)::
     link.quick_stop()                      # sent at once; returns once every drive confirmed it
     link.close()
 
-Stream contract
-    ``source(cycle_index, t_s)`` is called once per servo period from the
-    link's own cycle thread; ``cycle_index`` counts from 0 at
-    :meth:`start_stream`, ``t_s`` is the link clock's time since
-    :meth:`start_stream` (plant seconds in simulation; sample trajectories at
-    ``t_s``, not at ``cycle_index * period_s``, see "clock" below).  It returns
-    7 target angles in radians (S1..W2), or ``None`` to hold the last
-    setpoint, or raises ``StopIteration`` to end the stream (the link holds).
-    It must return within a fraction of the period and must not call the
-    link's blocking methods.  Every setpoint is checked: finite, inside
-    ``[min_rad, max_rad]`` (else :class:`SetpointRangeError`) and not faster
-    than ``max_velocity_rad_s`` (else :class:`MotionAbortedError`).  A failed check,
-    an exception from the source, or a joint leaving OPERATION_ENABLED stops
-    the stream; the link holds position and :attr:`stream_error` says why.
-    A stream needs every joint enabled, in CSP mode and not homing.
-
-Clock and K
-    ``period_s`` is in the clock's seconds.  The clock is the ``clock``
-    argument (anything with ``now()`` and ``speed``, e.g. the plant's
-    SimClock in-process) or real time × ``config.clock_speed`` (set it to K
-    when the simulated cell runs in another process at K× speed).  With the
-    clock running K times faster than real time, the cycle thread runs every
-    ``max(period_s / K, min_real_period_s)`` real seconds; when the floor
-    wins, one cycle spans more than ``period_s`` plant seconds and ``t_s``
-    tells the source how much.  Timeouts (``timeout_s``) are real seconds.
-
 States
     :meth:`states` gives per joint the CiA 402 power state, the error code
     (0x603F), the brake (0x2001), homed/position valid (statusword bit 15,
@@ -71,8 +45,15 @@ Errors
     StopNotConfirmedError (a quick stop the drives did not confirm).
 
 Backends fill the hooks ``_open``, ``_close``, ``_transmit``, ``_service``,
-``_write_object`` and ``_read_object``; the base class owns the cycle thread,
-the power state machine, timeouts, unit checks and logging.
+``_write_object`` and ``_read_object``; :class:`ServoLink` owns the power
+state machine, the quick stop, timeouts, unit checks and logging; the cycle
+thread and the setpoint stream are :mod:`drivers.servo.cycle`, drive-side
+homing :mod:`drivers.servo.homing`.
+
+Life cycle: the constructor opens nothing and starts no thread;
+:meth:`ServoLink.connect` opens the bus, configures the drives and starts the
+cycle thread; :meth:`ServoLink.close` stops and joins it; ``with link:`` =
+connect … close.
 """
 
 from __future__ import annotations
@@ -82,7 +63,7 @@ import threading
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import Callable, Iterable, Protocol
+from typing import Iterable, Protocol
 
 import numpy as np
 
@@ -91,18 +72,15 @@ from drivers.errors import (
     DeviceFaultError,
     DriverError,
     DriverTimeoutError,
-    MotionAbortedError,
     NotConnectedError,
-    SetpointRangeError,
     StopNotConfirmedError,
 )
 from drivers.logs import get_logger
 from drivers.servo import cia402
 from drivers.servo.cia402 import PowerState
 from drivers.servo.config import ServoConfig
-
-SetpointSource = Callable[[int, float], "np.ndarray | None"]
-
+from drivers.servo.cycle import SetpointCycle, SetpointSource
+from drivers.servo.homing import DriveHoming
 
 class Clock(Protocol):
     def now(self) -> float: ...
@@ -135,7 +113,7 @@ class JointState:
         return cia402.ERROR_MESSAGES.get(self.fault_code, f"error code 0x{self.fault_code:04X}")
 
 
-class ServoLink(ABC):
+class ServoLink(SetpointCycle, DriveHoming, ABC):
     """Seven CiA 402 joint drives behind one bus; see the module docstring."""
 
     def __init__(self, config: ServoConfig | None = None, *, clock: Clock | None = None) -> None:
@@ -247,7 +225,7 @@ class ServoLink(ABC):
         self._open(deadline)
         self._is_open = True
         self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name="cellctl-servo-cycle", daemon=True)
+        self._thread = threading.Thread(target=self._run, name="servo-cycle", daemon=True)
         self._thread.start()
         try:
             self._wait(lambda: all(self._feedback_seen), deadline, "first feedback (TPDO1) from every drive")
@@ -435,114 +413,6 @@ class ServoLink(ABC):
         with self._lock:
             return np.array(self._setpoint_counts, dtype=float) / self._counts_per_rad
 
-    # ---------------------------------------------------------------- stream
-    def start_stream(self, source: SetpointSource) -> None:
-        if not callable(source):
-            raise TypeError("source must be callable as source(cycle_index, t_s)")
-        with self._lock:
-            all_joints = range(len(self.joint_names))
-            self._require_connected(all_joints)
-            not_ready = [
-                self.joint_names[j]
-                for j in all_joints
-                if self._state(j) != PowerState.OPERATION_ENABLED
-                or self._mode_display[j] != cia402.MODE_CSP
-                or self._homing_start[j]
-            ]
-            if not_ready:
-                raise CommandRefusedError(f"cannot stream: joints not enabled in CSP mode: {', '.join(not_ready)}")
-            if self._source is not None:
-                raise CommandRefusedError("a stream is already running; stop_stream() first")
-            self._setpoint_rad = np.array(self._setpoint_counts, dtype=float) / self._counts_per_rad
-            self._stream_cycle = 0
-            self._stream_t0 = self.clock.now()
-            self._stream_last_t = 0.0
-            self.stream_error = None
-            self._stream_done.clear()
-            self._source = source
-
-    def stop_stream(self) -> None:
-        with self._lock:
-            self._source = None
-            self._stream_done.set()
-
-    @property
-    def stream_running(self) -> bool:
-        return self._source is not None
-
-    def wait_stream(self, timeout_s: float) -> bool:
-        """Wait until the stream ends; True if it ended, False on timeout."""
-        return self._stream_done.wait(self._check_timeout(timeout_s))
-
-    # ---------------------------------------------------------------- homing
-    def home(
-        self,
-        joint: str,
-        *,
-        method: int = cia402.HOMING_ON_CURRENT_POSITION,
-        offset_rad: float = 0.0,
-        speed_rad_s: float = 0.1,
-        timeout_s: float = 30.0,
-    ) -> None:
-        """Drive-side homing of one enabled joint (CiA 402 homing mode 6).
-
-        Writes 0x6098 (method), 0x607C (home offset) and 0x6099:01 (search
-        speed), switches to mode 6, raises controlword bit 4 and waits for
-        statusword bit 12 (attained) or bit 13 (error); then back to CSP.
-        A quick stop, STO or disable during the search fails it at once
-        (DeviceFaultError), not at ``timeout_s``.
-        """
-        (j,) = self._joint_indexes([joint])
-        deadline = time.monotonic() + self._check_timeout(timeout_s)
-        if not math.isfinite(offset_rad) or not (math.isfinite(speed_rad_s) and speed_rad_s > 0):
-            raise ValueError(f"home {joint}: offset_rad must be finite and speed_rad_s positive")
-        with self._lock:
-            if self._source is not None:
-                raise CommandRefusedError(f"cannot home {joint} while a stream is running")
-            self._require_connected([j])
-            if self._state(j) != PowerState.OPERATION_ENABLED:
-                raise CommandRefusedError(f"cannot home {joint}: joint is {self._state(j).name}, enable it first")
-        scale = self._scales[j]
-        speed = max(1, round(speed_rad_s * scale.counts_per_rad))
-        for index, subindex, data in (
-            (cia402.HOMING_METHOD, 0, int(method).to_bytes(1, "little", signed=True)),
-            (cia402.HOME_OFFSET, 0, scale.rad_to_counts(offset_rad).to_bytes(4, "little", signed=True)),
-            (cia402.HOMING_SPEEDS, 1, speed.to_bytes(4, "little")),
-        ):
-            if time.monotonic() >= deadline:
-                raise DriverTimeoutError(f"home {joint}: timeout_s spent before the homing parameters were written",
-                                         device=self.device)
-            self._write_object(j, index, subindex, data, self._remaining(deadline))
-        failure: DriverError | None = None
-        try:
-            with self._lock:
-                self._mode[j] = cia402.MODE_HOMING
-            self._wait(lambda: self._mode_display[j] == cia402.MODE_HOMING, deadline, "homing mode", [j], True,
-                       require_enabled=True)
-            with self._lock:
-                self._homing_start[j] = True
-            self._wait(
-                lambda: self._mode_display[j] == cia402.MODE_HOMING
-                and self._statusword[j] & (cia402.STATUS_HOMING_ATTAINED | cia402.STATUS_HOMING_ERROR),
-                deadline,
-                "homing attained",
-                [j],
-                True,
-                require_enabled=True,
-            )
-            if self._statusword[j] & cia402.STATUS_HOMING_ERROR:
-                raise DeviceFaultError(f"joint {joint}: homing error (statusword bit 13)", device=self.device)
-        except DriverError as err:
-            failure = err
-        finally:
-            with self._lock:
-                self._homing_start[j] = False
-                self._mode[j] = cia402.MODE_CSP
-        if failure is not None:
-            raise failure  # CSP is requested; the next cycles switch the drive back
-        self._wait(lambda: self._mode_display[j] == cia402.MODE_CSP, deadline, "back to CSP mode", [j], True)
-        self.log.info("joint homed", joint=joint, method=method)
-
     # ------------------------------------------------------- helpers (locked)
     def _state(self, j: int) -> PowerState:
         return cia402.decode_state(self._statusword[j])
@@ -646,133 +516,3 @@ class ServoLink(ABC):
                 if not self._is_open:
                     raise NotConnectedError(f"link closed while waiting for {what}", device=self.device)
                 self._changed.wait(min(left, 0.05))
-
-    def _abort_stream(self, error: Exception | None) -> None:
-        with self._lock:
-            if self._source is not None:
-                self._source = None
-                self.stream_error = error
-                if error is not None:
-                    self.log.error("stream stopped", error=str(error))
-                self._stream_done.set()
-
-    # ----------------------------------------------------------- cycle thread
-    def _real_period_s(self) -> float:
-        speed = float(getattr(self.clock, "speed", 1.0) or 1.0)
-        return max(self.config.period_s / speed, self.config.min_real_period_s)
-
-    def _run(self) -> None:
-        next_due = time.monotonic()
-        while not self._stop.is_set():
-            period = self._real_period_s()
-            next_due += period
-            delay = next_due - time.monotonic()
-            if delay > 0:
-                self._stop.wait(delay)
-            elif delay < -period:
-                self.overruns += 1
-                next_due = time.monotonic()  # skip the missed cycles instead of bursting
-            try:
-                self._cycle()
-            except DriverError as err:
-                self.log.warning("servo cycle failed", error=str(err))
-            except Exception as err:  # never let the cycle thread die silently
-                self.log.error("servo cycle crashed", error=repr(err))
-                self._abort_stream(DriverError(f"cycle thread error: {err!r}", device=self.device))
-            with self._changed:
-                self._changed.notify_all()
-
-    def _cycle(self) -> None:
-        source = self._source
-        if source is not None:
-            self._step_stream(source)
-        with self._lock:
-            # Joints that do not follow CSP targets track their actual position,
-            # so enabling or switching back to CSP never makes a jump.
-            for j in range(len(self.joint_names)):
-                if (
-                    self._state(j) != PowerState.OPERATION_ENABLED
-                    or self._mode_display[j] != cia402.MODE_CSP
-                    or self._mode[j] != cia402.MODE_CSP
-                ):
-                    self._setpoint_counts[j] = self._position_counts[j]
-            frames = self._frames()
-        self.cycles += 1
-        with self._tx_lock:
-            self._transmit(frames, sync=True)
-        self._service(time.monotonic())
-
-    def _step_stream(self, source: SetpointSource) -> None:
-        with self._lock:
-            lost = [
-                self.joint_names[j]
-                for j in range(len(self.joint_names))
-                if self._state(j) != PowerState.OPERATION_ENABLED or not self._connected[j]
-            ]
-            if lost:
-                faulted = [j for j in range(len(self.joint_names)) if self._state(j) == PowerState.FAULT]
-                if faulted:
-                    j = faulted[0]
-                    error: DriverError = DeviceFaultError(
-                        f"joint {self.joint_names[j]} faulted during stream: 0x603F = 0x{self._error_code[j]:04X} "
-                        f"({cia402.ERROR_MESSAGES.get(self._error_code[j], 'unknown')})",
-                        device=self.device,
-                    )
-                else:
-                    error = DeviceFaultError(f"joints left operation enabled during stream: {', '.join(lost)}",
-                                             device=self.device)
-                self._abort_stream(error)
-                return
-            cycle = self._stream_cycle
-            t_s = self.clock.now() - self._stream_t0
-        try:
-            value = source(cycle, t_s)
-        except StopIteration:
-            self._abort_stream(None)
-            return
-        except Exception as err:
-            self._abort_stream(MotionAbortedError(f"stream source raised {err!r} at cycle {cycle}"))
-            return
-        with self._lock:
-            if self._source is not source:
-                return
-            self._stream_cycle = cycle + 1
-            dt = max(t_s - self._stream_last_t, self.config.period_s)
-            self._stream_last_t = t_s
-            if value is None:
-                return
-            try:
-                target = self._check_setpoint(value, dt)
-            except MotionAbortedError as err:
-                self._abort_stream(err)
-                return
-            self._setpoint_rad = target
-            for j in range(len(self.joint_names)):
-                self._setpoint_counts[j] = int(round(target[j] * self._counts_per_rad[j]))
-
-    def _check_setpoint(self, value, dt_s: float) -> np.ndarray:
-        try:
-            target = np.asarray(value, dtype=float).reshape(-1)
-        except (TypeError, ValueError) as err:
-            raise MotionAbortedError(f"stream setpoint is not a numeric array: {err}") from err
-        if target.shape != (len(self.joint_names),):
-            raise MotionAbortedError(f"stream setpoint needs {len(self.joint_names)} joint angles, got shape {target.shape}")
-        if not np.all(np.isfinite(target)):
-            raise MotionAbortedError("stream setpoint has a non-finite value")
-        outside = (target < self._min_rad) | (target > self._max_rad)
-        if outside.any():
-            j = int(np.argmax(outside))
-            raise SetpointRangeError(
-                f"stream setpoint for {self.joint_names[j]} = {target[j]:.4f} rad is outside "
-                f"[{self._min_rad[j]:.4f}, {self._max_rad[j]:.4f}]"
-            )
-        # 1.5 × the rated speed: the last cycle's real duration jitters.
-        too_fast = np.abs(target - self._setpoint_rad) > self._max_velocity * dt_s * 1.5 + 1e-9
-        if too_fast.any():
-            j = int(np.argmax(too_fast))
-            speed = abs(target[j] - self._setpoint_rad[j]) / dt_s
-            raise MotionAbortedError(
-                f"stream setpoint for {self.joint_names[j]} moves at {speed:.3f} rad/s, "
-                f"over max_velocity_rad_s {self._max_velocity[j]:.3f}"
-            )
-        return target
