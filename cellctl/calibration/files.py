@@ -23,6 +23,8 @@ from cellctl.errors import ConfigError, InputError
 MAX_PAIRS_FILE_BYTES = 8 * 1024 * 1024
 MAX_PAIRS = 2000
 MAX_SMALL_FILE_BYTES = 1024 * 1024   # cameras.yaml, the flange-to-hand matrix
+# An image is read whole before it is decoded; a 20 Mpx camera's PNG stays well below this.
+MAX_IMAGE_FILE_BYTES = 256 * 1024 * 1024
 _RIGID_TOL = 1e-4
 
 

@@ -134,13 +134,16 @@ def detect_pairs(entries, detector, cams, dropped: DropLog) -> list[PairDetectio
     size against ``cams`` and find the board; a pair where it is not found in
     both images goes to ``dropped``.  A missing or unreadable image, or one of
     the wrong size, is an InputError (bad input, not a bad view)."""
+    from cellctl.calibration.files import MAX_IMAGE_FILE_BYTES, check_size
     from cellctl.vision.io import read_image
 
     found: list[PairDetections] = []
     for entry in entries:
         detections = []
         for side, path, camera in (("left", entry.left, cams.left), ("right", entry.right, cams.right)):
-            image = read_image(path, f"{entry.label}: {side} image")
+            what = f"{entry.label}: {side} image"
+            check_size(path, MAX_IMAGE_FILE_BYTES, what, InputError)
+            image = read_image(path, what)
             height, width = image.shape[:2]
             if [width, height] != list(camera.image_size):
                 raise InputError(f"{entry.label}: {side} image {path} is {width} x {height} pixels, "

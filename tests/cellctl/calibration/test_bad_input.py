@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import yaml
 
-from cellctl.calibration.files import MAX_PAIRS_FILE_BYTES
+from cellctl.calibration.files import MAX_IMAGE_FILE_BYTES, MAX_PAIRS_FILE_BYTES
 from cellctl.calibration.hand_eye import MIN_HAND_EYE_PAIRS
 from cellctl.calibration.stereo import MIN_STEREO_PAIRS
 
@@ -135,6 +135,12 @@ def test_empty_oversized_and_wrong_size_inputs(scene, tmp_path, capsys):
     entries[0]["left"] = str(small)
     line = refused(capsys, "stereo", scene, tmp_path, pairs=write_lines(tmp_path / "p.jsonl", entries))
     assert "320 x 240" in line and "640 x 480" in line
+    huge = tmp_path / "huge.png"
+    with huge.open("wb") as handle:
+        handle.truncate(MAX_IMAGE_FILE_BYTES + 1)     # sparse: refused by its size, never read
+    entries[0]["left"] = str(huge)
+    line = refused(capsys, "stereo", scene, tmp_path, pairs=write_lines(tmp_path / "p.jsonl", entries))
+    assert "line 1: left image" in line and "more than" in line
     broken = tmp_path / "broken.png"
     broken.write_bytes(b"\x89PNG\r\n\x1a\n not an image")
     entries[0]["left"] = str(broken)
