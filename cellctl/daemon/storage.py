@@ -9,7 +9,8 @@ last :func:`watermarks` bytes -- the guard *trips*:
 2. the cell is brought to a safe stop (PackML Abort, unless already aborting
    or aborted);
 3. ``cellctl status`` lists ``disk full: …`` (or ``storage failed: …``) first
-   in its attention list and the stack light's red lamp is switched on;
+   in its attention list and the stack light's red lamp is switched on (and
+   on again at every check while tripped);
 4. it clears by itself once every folder has room again *and* a probe file
    can be written and fsync'd there; then the operator clears and resets.
 
@@ -145,7 +146,9 @@ class StorageGuard:
             self._warnings, self._free = warnings, free_by_what
             tripped = bool(self._problem)
         if full:
-            if not tripped:
+            if tripped:
+                self._set_light(True)  # again: the Abort's safe outputs may have switched it off
+            else:
                 self._trip(full)
             return
         if tripped:
@@ -153,6 +156,7 @@ class StorageGuard:
             if probe_error:
                 with self._lock:
                     self._problem = probe_error
+                self._set_light(True)
                 return
             self._clear()
 
@@ -202,12 +206,12 @@ class StorageGuard:
         if not first:
             return
         log.error("records cannot be written: cell stopped, commands refused", problem=problem)
-        self._set_light(True)
         if self.safe_stop is not None:
             try:
                 self.safe_stop(problem)
             except Exception as err:  # the refusal of commands stands either way
                 log.error("safe stop after a storage failure failed", error=str(err))
+        self._set_light(True)  # after the Abort, whose safe outputs switch the lamps off
 
     def _clear(self) -> None:
         with self._lock:

@@ -127,10 +127,10 @@ def test_the_guard_trips_on_a_failed_write_once_and_clears_only_when_a_probe_can
     # Room on the filesystem, but a probe cannot be written: still tripped.
     monkeypatch.setattr(StorageGuard, "_probe", lambda self: "storage failed: audit log folder: Read-only file system")
     guard.check()
-    assert guard.problem().startswith("storage failed") and seen.light == [True]
+    assert guard.problem().startswith("storage failed") and seen.light == [True, True]  # kept on
     monkeypatch.undo()
     guard.check()
-    assert guard.problem() == "" and seen.light == [True, False] and len(seen.stops) == 1
+    assert guard.problem() == "" and seen.light == [True, True, False] and len(seen.stops) == 1
 
 
 def test_a_transition_the_ledger_could_not_record_trips_the_guard(tmp_path):
