@@ -282,8 +282,9 @@ class Recognizer:
         began = time.perf_counter()
         pose = self._ga_pose_to_4dof(ga.best)
         pose[3] = wrap_deg(pose[3])
-        scale, iterations = 1.0, 0
+        scale, iterations, tilt = 1.0, 0, None
         rs = self.settings.refine
+        six_dof = self.settings.pose_space == "6dof"  # the refinement follows the pose space
         if rs.enabled:
             starts = start_candidates(
                 np.array([self._ga_pose_to_4dof(p) for p in ga.population]), ga.fitness
@@ -295,9 +296,11 @@ class Recognizer:
             # refined score (NCC − weight · outline chamfer) is better.
             others = 1 + np.argsort(-first[1:], kind="stable")[: max(rs.candidates - 1, 0)]
             # (Coarse refinement on the GA's sparse dots is faster but drifts on fine prints.)
-            coarse = refine_many(self.refine_scorer, features, starts[[0, *others]], rs, final_step=rs.coarse_step,
+            chosen = starts[[0, *others]]
+            coarse = refine_many(self.refine_scorer, features, chosen, rs, final_step=rs.coarse_step,
                                  max_iterations=rs.coarse_max_iterations, prune_margin=rs.prune_margin,
-                                 outline_weight=rs.outline_weight)
+                                 outline_weight=rs.outline_weight,
+                                 start_tilts=np.zeros((len(chosen), 2)) if six_dof else None)
             # Scores are NCC − weight · chamfer: on a plain print the NCC of a
             # turn by 180° is almost the same, the irregular outline's chamfer is not.
             winner = coarse[0]
@@ -307,22 +310,29 @@ class Recognizer:
             result = refine(
                 self.final_scorer, features, winner.pose, rs, start_scale=winner.scale,
                 initial_step=rs.coarse_step, outline_weight=rs.final_outline_weight,
+                start_tilt=winner.tilt_deg, stage=1,
             )
-            pose, scale = result.pose, result.scale
+            pose, scale, tilt = result.pose, result.scale, result.tilt_deg
             iterations = result.iterations + sum(r.iterations for r in coarse)
-        T = scaled_matrices(np.array([[*pose, scale]]), np.array([pose[2]]))[0]
+        T = self._matrix(pose, scale, tilt)
         fit = (pose, scale, iterations, ga, float(self.scorer.outline_distance(T, features)[0]),
-               float(self.final_scorer.photometric_score(T, features)[0]))
+               float(self.final_scorer.photometric_score(T, features)[0]), tilt)
         clock["refine"] += time.perf_counter() - began
         return fit
 
-    def _decide(self, features, pose: np.ndarray, scale: float, outline_px: float, clock: dict) -> dict:
+    @staticmethod
+    def _matrix(pose: np.ndarray, scale: float, tilt: np.ndarray | None) -> np.ndarray:
+        """T_H_M (1, 4, 4) of a refined pose (x, y, z, θ), model scale and, in 6-DOF, tilts."""
+        variables = [*pose, scale] + ([] if tilt is None else list(tilt))
+        return scaled_matrices(np.array([variables]), np.array([pose[2]]))[0]
+
+    def _decide(self, features, fit: tuple, clock: dict) -> dict:
         """The found decision at a final pose with all dots (see FoundCriterion)."""
         began = time.perf_counter()
-        variables = np.array([[pose[0], pose[1], pose[2], pose[3], 1.0]])
-        T = scaled_matrices(variables, pose[2] / scale)[0]
+        pose, scale, outline_px, tilt = fit[0], fit[1], fit[4], fit[6]
+        T = self._matrix(pose, scale, tilt)
         fitness, matched = self.scorer.hue_fitness(T, features, details=True)
-        # Noise-corrected: the NCC threshold then holds from 50 lx to 2000 lx.
+        # Noise-corrected (the sensor noise of a dim image lowers the NCC of the right pose).
         photometric = float(self.scorer.photometric_score(T, features, noise_corrected=True)[0])
         normalized = float(fitness[0]) / self.scorer.max_fitness
         worse_matched = float(matched[:, 0].min())
@@ -357,7 +367,7 @@ class Recognizer:
             rng = np.random.default_rng([seed, attempts])
             initial = None if point is None else self._seeds([point], rng)
             fit = self._search(features, rng, search, initial, clock)
-            verdict = self._decide(features, fit[0], fit[1], fit[4], clock)
+            verdict = self._decide(features, fit, clock)
             attempts += 1
             iterations += fit[2]
             merit = fit[5] - rs.final_outline_weight * fit[4]
@@ -375,13 +385,16 @@ class Recognizer:
             # better fit (NCC − weight · chamfer) wins.
             rng = np.random.default_rng([seed, attempts])
             second = self._search(features, rng, self.search, self._seeds(regions, rng), clock)
-            second_verdict = self._decide(features, second[0], second[1], second[4], clock)
+            second_verdict = self._decide(features, second, clock)
             attempts += 1
             iterations += second[2]
             merit = second[5] - rs.final_outline_weight * second[4]
             if second_verdict["found"] or merit > best[2]:
                 fit, verdict = second, second_verdict
-        pose, scale, _, ga, outline_px, _ = fit
+        pose, scale, _, ga, outline_px, _, tilt = fit
+        if tilt is not None:  # θ: Σ_M's x axis projected on Σ_H's xy plane (vision contract)
+            R = self._matrix(pose, 1.0, tilt)[0]
+            pose = np.array([*pose[:3], np.degrees(np.arctan2(R[1, 0], R[0, 0]))])
         elapsed_ms = (time.perf_counter() - start) * 1000.0
         # s = (D − t) / (D − t_nominal): the thickness the scale implies.
         D = self.model.belt_distance_mm

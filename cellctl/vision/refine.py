@@ -46,6 +46,10 @@ class RefineSettings(BaseModel):
     coarse_max_iterations: int = Field(12, ge=1)
     prune_margin: float = Field(0.08, ge=0, description="coarse starts this far behind the best are dropped")
     scale_limits: tuple[float, float] = Field((0.9, 1.1), description="allowed model scale s (thickness ±5 % and more)")
+    tilt_steps_deg: tuple[float, float, float] = Field(
+        (1.0, 0.5, 0.1), description="6-DOF pose space: initial, coarse and final steps of the two tilts"
+    )
+    tilt_limit_deg: float = Field(6.0, gt=0, description="6-DOF: |tilt| about x_H and y_H at most")
 
 
 @dataclass
@@ -54,13 +58,29 @@ class RefineResult:
     scale: float  # s: true size / nominal-thickness model size
     score: float
     iterations: int
+    tilt_deg: np.ndarray | None = None  # (about x_H, about y_H) in the 6-DOF pose space
+
+
+def tilt_rotations(tilt_deg: np.ndarray) -> np.ndarray:
+    """(M, 2) tilts (about x_H, then about y_H, degrees) → (M, 3, 3) Rot_x · Rot_y."""
+    a, b = np.radians(tilt_deg[:, 0]), np.radians(tilt_deg[:, 1])
+    ca, sa, cb, sb = np.cos(a), np.sin(a), np.cos(b), np.sin(b)
+    R = np.zeros((len(tilt_deg), 3, 3))
+    R[:, 0, 0], R[:, 0, 2] = cb, sb
+    R[:, 1, 0], R[:, 1, 1], R[:, 1, 2] = sa * sb, ca, -sa * cb
+    R[:, 2, 0], R[:, 2, 1], R[:, 2, 2] = -ca * sb, sa, ca * cb
+    return R
 
 
 def scaled_matrices(variables: np.ndarray, z_reference: float) -> tuple[np.ndarray, np.ndarray]:
-    """(M, 5) (x, y, z, θ, k) → T_H_M with the model scaled by s = k·z/z_ref, and s."""
+    """(M, 5) (x, y, z, θ, k) or (M, 7) (…, tilt about x_H, about y_H in degrees) →
+    T_H_M = Trans(x, y, z) · Rot_x · Rot_y · Rot_z(θ) with the model scaled by
+    s = k·z/z_ref, and s."""
     variables = np.atleast_2d(variables)
     scale = variables[:, 4] * variables[:, 2] / z_reference
     T = pose4_to_matrix(variables[:, :4])
+    if variables.shape[1] >= 7:
+        T[:, :3, :3] = np.matmul(tilt_rotations(variables[:, 5:7]), T[:, :3, :3])
     T[:, :3, :3] *= scale[:, None, None]
     return T, scale
 
@@ -78,6 +98,8 @@ def refine_many(
     max_iterations: int | None = None,
     prune_margin: float | None = None,
     outline_weight: float = 0.0,
+    start_tilts: np.ndarray | None = None,
+    stage: int = 0,
 ) -> list[RefineResult]:
     """Refine K starts (K, 4) at once: every iteration scores all starts'
     neighbours in ONE call (the cost is per call far more than per pose).
@@ -98,12 +120,22 @@ def refine_many(
     z_ref = poses[:, 2].copy() if z_references is None else np.asarray(z_references, dtype=float)
     scales = np.ones(k_count) if start_scales is None else np.asarray(start_scales, dtype=float)
     best_x = np.column_stack([poses, scales * z_ref / poses[:, 2]])
+    step0 = np.array(settings.initial_step if initial_step is None else initial_step, dtype=float)
+    final = np.array(settings.final_step if final_step is None else final_step, dtype=float)
+    if start_tilts is not None:
+        # 6-DOF: two more variables, the tilts about x_H and y_H (stage 0 from the
+        # initial tilt step, stage 1 from the coarse one).
+        best_x = np.column_stack([best_x, np.asarray(start_tilts, dtype=float).reshape(k_count, 2)])
+        tilt = settings.tilt_steps_deg
+        step0 = np.append(step0, [tilt[stage]] * 2)
+        final = np.append(final, [tilt[1] if final_step is not None and stage == 0 else tilt[2]] * 2)
+    dims = best_x.shape[1]
     best_f = np.full(k_count, -np.inf)
     centre = best_x.copy()
-    step = np.tile(np.array(settings.initial_step if initial_step is None else initial_step, dtype=float), (k_count, 1))
-    final = np.array(settings.final_step if final_step is None else final_step, dtype=float)
+    step = np.tile(step0, (k_count, 1))
     low_s, high_s = settings.scale_limits
-    offsets = np.vstack([np.zeros(5), np.eye(5), -np.eye(5)])  # (11, 5)
+    offsets = np.vstack([np.zeros(dims), np.eye(dims), -np.eye(dims)])  # (2D + 1, D)
+    n_probe = len(offsets)
     iterations = np.zeros(k_count, dtype=int)
     active = np.ones(k_count, dtype=bool)
     for iteration in range(settings.max_iterations if max_iterations is None else max_iterations):
@@ -113,14 +145,17 @@ def refine_many(
         rows = np.flatnonzero(active)
         if rows.size == 0:
             break
-        batch = centre[rows, None, :] + offsets[None] * step[rows, None, :]  # (A, 11, 5)
-        flat = batch.reshape(-1, 5)
-        T, s = scaled_matrices(flat, np.repeat(z_ref[rows], 11))
+        batch = centre[rows, None, :] + offsets[None] * step[rows, None, :]  # (A, 2D + 1, D)
+        flat = batch.reshape(-1, dims)
+        T, s = scaled_matrices(flat, np.repeat(z_ref[rows], n_probe))
         score = scorer.photometric_score(T, features)
         if outline_weight > 0:
             score = score - outline_weight * scorer.outline_distance(T, features)
-        values = np.where((s >= low_s) & (s <= high_s), score, -np.inf)
-        values = values.reshape(len(rows), 11)
+        allowed = (s >= low_s) & (s <= high_s)
+        if dims > 5:
+            allowed &= np.all(np.abs(flat[:, 5:7]) <= settings.tilt_limit_deg, axis=1)
+        values = np.where(allowed, score, -np.inf)
+        values = values.reshape(len(rows), n_probe)
         for a, k in enumerate(rows):
             iterations[k] += 1
             f = values[a]
@@ -129,10 +164,10 @@ def refine_many(
                 best_f[k], best_x[k] = f[j], batch[a, j]
                 if j == 0:
                     # The centre is best: parabola vertex per axis, within ±h.
-                    plus, minus = f[1:6], f[6:11]
+                    plus, minus = f[1:dims + 1], f[dims + 1:]
                     curvature = plus + minus - 2.0 * f[0]
                     ok = np.isfinite(plus) & np.isfinite(minus) & (curvature < 0)
-                    vertex = np.zeros(5)
+                    vertex = np.zeros(dims)
                     vertex[ok] = 0.5 * (minus[ok] - plus[ok]) / curvature[ok]
                     vertex = np.clip(vertex, -1.0, 1.0) * step[k]
                     centre[k] = best_x[k] + vertex
@@ -151,7 +186,7 @@ def refine_many(
         out = x[:4].copy()
         out[3] = wrap_deg(out[3])
         results.append(RefineResult(pose=out, scale=float(x[4] * x[2] / z_ref[k]), score=float(best_f[k]),
-                                    iterations=int(iterations[k])))
+                                    iterations=int(iterations[k]), tilt_deg=x[5:7].copy() if dims > 5 else None))
     return results
 
 
@@ -166,12 +201,15 @@ def refine(
     initial_step=None,
     final_step=None,
     outline_weight: float = 0.0,
+    start_tilt: np.ndarray | None = None,
+    stage: int = 0,
 ) -> RefineResult:
     """Refine one start (see :func:`refine_many`)."""
     return refine_many(
         scorer, features, np.asarray(pose, dtype=float)[None], settings, start_scales=np.array([start_scale]),
         z_references=None if z_reference is None else np.array([z_reference]),
         initial_step=initial_step, final_step=final_step, outline_weight=outline_weight,
+        start_tilts=None if start_tilt is None else np.asarray(start_tilt, dtype=float)[None], stage=stage,
     )[0]
 
 
