@@ -144,3 +144,37 @@ def test_a_transition_the_ledger_could_not_record_trips_the_guard(tmp_path):
     recorder.failures = 1
     guard.check()
     assert "transition_not_recorded" in guard.problem()
+
+
+def test_on_the_simulated_cell_a_full_disk_aborts_and_lights_the_red_lamp(tmp_path, socket_folder, small_disk):
+    """The whole cell over its real protocols: the lamp is the I/O coupler's coil, read back over Modbus."""
+    from tests.cellctl.daemon.conftest import SimCell, cli_json
+
+    cell = SimCell(tmp_path / "sim")
+    daemon = None
+    try:
+        daemon = cell.daemon(tmp_path / "daemon", socket_folder,
+                             extra=("--audit", str(small_disk / "audit.jsonl"),
+                                    "--ledger", str(small_disk / "ledger.sqlite")))
+        assert cli_json(daemon.cli("mode", "production", "--json", timeout_s=60))["outcome"] == "done"
+        assert cli_json(daemon.cli("reset", "--json", timeout_s=60))["outcome"] == "done"
+        assert cli_json(daemon.cli("io", "--json"))["outputs"]["light_red"] is False
+        filler = _fill(small_disk)
+        status = _wait_status(daemon, lambda s: s["state"] == "Aborted" and not s["storage"]["ok"], timeout_s=30)
+        assert status["attention"][0]["what"].startswith("disk full: ")
+        lamp = _wait_status(daemon, lambda s: True)  # one more look after the Abort's safe outputs
+        assert lamp["storage"]["stack_light"] == "red"
+        deadline = time.monotonic() + 10
+        while not cli_json(daemon.cli("io", "--json"))["outputs"]["light_red"]:
+            assert time.monotonic() < deadline, "the red lamp's coil stayed off"
+            time.sleep(0.5)
+        filler.unlink()
+        _wait_status(daemon, lambda s: s["storage"]["ok"], timeout_s=15)
+        deadline = time.monotonic() + 10
+        while cli_json(daemon.cli("io", "--json"))["outputs"]["light_red"]:
+            assert time.monotonic() < deadline, "the red lamp stayed on after the disk had room"
+            time.sleep(0.5)
+    finally:
+        if daemon is not None:
+            daemon.stop()
+        cell.close()
