@@ -50,14 +50,6 @@ class ModbusConveyor(ConveyorDriver):
         self.transport.start_keepalive(self.config.keepalive_period_s, lambda: self._read_status(None),
                                        active=lambda: self.belt_commanded)
 
-    @property
-    def keepalive_failures(self) -> int:
-        return self.transport.keepalive_failures
-
-    @property
-    def last_keepalive_error(self) -> DriverError | None:
-        return self.transport.last_keepalive_error
-
     def _configure_new_link(self) -> None:
         """comm_timeout on a link that has just answered for the first time."""
         if self.config.comm_timeout_s is None or self.transport.links_opened == self._configured_link:

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-from drivers.errors import DriverError
 from drivers.io import codec
 from drivers.io.base import DigitalIO
 from drivers.io.config import IOConfig
@@ -37,14 +36,6 @@ class ModbusDigitalIO(DigitalIO):
         first, count = self._input_first, self._input_count
         self.transport.start_keepalive(self.config.keepalive_period_s,
                                        lambda: self.transport.read_discrete_inputs(first, count, None))
-
-    @property
-    def keepalive_failures(self) -> int:
-        return self.transport.keepalive_failures
-
-    @property
-    def last_keepalive_error(self) -> DriverError | None:
-        return self.transport.last_keepalive_error
 
     def _close_link(self) -> None:
         self.transport.close()

@@ -148,7 +148,7 @@ def test_the_keepalive_feeds_the_coupler_watchdog(make_io, plant, service):
     time.sleep(WATCHDOG_S * 2)  # the caller is silent; the keep-alive is not
     assert service.datastore.watchdog_trips == 0
     assert plant.pneumatics.valve_open[0]
-    assert io.keepalive_failures == 0
+    assert io.transport.keepalive_failures == 0
 
 
 def test_without_traffic_the_coupler_watchdog_drops_the_outputs(make_io, plant, service):

@@ -52,17 +52,17 @@ def test_the_keepalive_reports_a_lost_coupler_and_recovers(io, plant, service, b
     io.set_valves([1], True)
     service.stop_serving()
     deadline = time.monotonic() + 2.0
-    while io.last_keepalive_error is None:
+    while io.transport.last_keepalive_error is None:
         assert time.monotonic() < deadline, "the keep-alive did not notice the lost coupler"
         time.sleep(0.02)
-    assert isinstance(io.last_keepalive_error, NotConnectedError if backend == "modbus-tcp" else DriverTimeoutError)
-    assert io.keepalive_failures >= 1
+    assert isinstance(io.transport.last_keepalive_error, NotConnectedError if backend == "modbus-tcp" else DriverTimeoutError)
+    assert io.transport.keepalive_failures >= 1
     # Silent long enough, the coupler's own watchdog made the outputs safe.
     time.sleep(0.4)
     assert not plant.pneumatics.valve_open[0]
     service.resume_serving()
     deadline = time.monotonic() + 2.0
-    while io.last_keepalive_error is not None:
+    while io.transport.last_keepalive_error is not None:
         assert time.monotonic() < deadline, "the keep-alive did not recover"
         time.sleep(0.02)
     io.set_valves([1], True)
