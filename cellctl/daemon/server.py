@@ -187,7 +187,7 @@ class ControlServer:
                     self.audit.flush_due()
                 except AuditWriteError:
                     pass  # reported to the storage guard by the audit log
-    
+
     def _accept(self, listener: socket.socket) -> None:
         kind, path = self._listeners[listener]
         try:
@@ -209,7 +209,7 @@ class ControlServer:
             _send(conn, reply_error("denied", reason))
             conn.close()
             return
-        busy = self._admit(conn, kind, caller)
+        busy = self._admit(kind, caller)
         if busy:
             self._audit_refusal({"connect": str(path)}, caller, "unavailable", busy)
             _send(conn, reply_error("unavailable", busy))
@@ -221,21 +221,20 @@ class ControlServer:
             self._connections[conn] = (thread, kind, caller.uid)
         thread.start()
 
-    def _admit(self, conn: socket.socket, kind: _Kind, caller: Caller) -> str:
+    def _admit(self, kind: _Kind, caller: Caller) -> str:
         """"" when ``caller`` may have one more connection of ``kind``, else why not."""
         if kind.per_user is not None:
             per_user = kind.per_user
         else:
             per_user = ROOT_CONNECTIONS if caller.is_root else CONNECTIONS_PER_USER[caller.level]
+        where = "" if kind is self._control else f" on the stop socket {self.stop_path}"
         with self._lock:
-            live = [(k, uid) for _, k, uid in self._connections.values() if k is kind]
-            mine = sum(1 for _, uid in live if uid == caller.uid)
-            if mine >= per_user:
-                where = "" if kind is self._control else f" on the stop socket {self.stop_path}"
-                return (f"too many connections from {caller.user}{where} "
-                        f"(limit {per_user} for {'root' if caller.is_root else caller.level.name.lower()})")
-            if len(live) >= kind.limit:
-                return f"too many connections (limit {kind.limit}{' on the stop socket' if kind is self._stopkind else ''})"
+            live = [uid for _, k, uid in self._connections.values() if k is kind]
+        if live.count(caller.uid) >= per_user:
+            return (f"too many connections from {caller.user}{where} "
+                    f"(limit {per_user} for {'root' if caller.is_root else caller.level.name.lower()})")
+        if len(live) >= kind.limit:
+            return f"too many connections{where} (limit {kind.limit})"
         return ""
 
     def _serve(self, conn: socket.socket, caller: Caller, kind: _Kind) -> None:
