@@ -37,6 +37,7 @@ COMMAND_MODULES: list[str] = [
     "cellctl.cli.vision",
     "cellctl.cli.calibrate",
     "cellctl.cli.demo",
+    "cellctl.cli.plant",
 ]
 
 for _name in COMMAND_MODULES:

@@ -46,7 +46,7 @@ from typing import Any
 from cellctl.errors import KNOWN_ERRORS, ConfigError
 from cellctl.ledger.outbox import Outbox, fill_message
 from cellctl.logs import get_logger
-from cellctl.plant.settings import MqttSettings
+from cellctl.plant.settings import BrokerLink, MqttSettings
 
 log = get_logger("plant.mqtt")
 
@@ -75,6 +75,25 @@ def _paho():
     except ImportError as err:  # the plant extra
         raise ConfigError("mqtt: needs paho-mqtt (pip install 'cellctl[plant]')") from err
     return mqtt
+
+
+def make_client(link: BrokerLink, client_id: str, *, reconnect_max_s: float = 30.0) -> Any:
+    """A paho client (MQTT 3.1.1, clean session) with the link's credentials and TLS."""
+    mqtt = _paho()
+    client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=client_id, protocol=mqtt.MQTTv311,
+                         clean_session=True)
+    client.reconnect_delay_set(min_delay=1, max_delay=max(1, int(reconnect_max_s)))
+    if link.username is not None:
+        client.username_pw_set(link.username, link.read_password())
+    if link.tls_enabled:
+        tls = link.tls
+        try:
+            client.tls_set(ca_certs=str(tls.ca_file) if tls and tls.ca_file else None,
+                           certfile=str(tls.cert_file) if tls and tls.cert_file else None,
+                           keyfile=str(tls.key_file) if tls and tls.key_file else None)
+        except (OSError, ValueError) as err:
+            raise ConfigError(f"mqtt.tls: {err}") from err
+    return client
 
 
 class Publisher:
@@ -114,28 +133,17 @@ class Publisher:
     # -- lifecycle -----------------------------------------------------------
 
     def start(self) -> "Publisher":
-        mqtt, s = self._mqtt, self.settings
-        client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=f"cellctl-{s.site}-{s.cell}",
-                             protocol=mqtt.MQTTv311, clean_session=True)
+        s = self.settings
+        client = make_client(s, f"cellctl-{s.site}-{s.cell}", reconnect_max_s=self.reconnect_max_s)
         client.max_inflight_messages_set(min(self.window, 65000))
-        client.reconnect_delay_set(min_delay=1, max_delay=max(1, int(self.reconnect_max_s)))
-        if s.username is not None:
-            client.username_pw_set(s.username, s.read_password())
-        if s.tls_enabled:
-            tls = s.tls
-            try:
-                client.tls_set(ca_certs=str(tls.ca_file) if tls and tls.ca_file else None,
-                               certfile=str(tls.cert_file) if tls and tls.cert_file else None,
-                               keyfile=str(tls.key_file) if tls and tls.key_file else None)
-            except (OSError, ValueError) as err:
-                raise ConfigError(f"mqtt.tls: {err}") from err
         client.will_set(self.topics["status"], OFFLINE, qos=1, retain=True)
         client.on_connect = self._on_connect
         client.on_connect_fail = self._on_connect_fail
         client.on_disconnect = self._on_disconnect
         client.on_publish = self._on_publish
         self._client = client
-        self._set_problem(f"connecting to {s.url}")
+        with self._problem_lock:
+            self._problem = f"connecting to {s.url}"
         client.connect_async(s.host, s.port, keepalive=s.keepalive_s)
         client.loop_start()
         self._thread = threading.Thread(target=self._run, name="cellctl-mqtt", daemon=True)

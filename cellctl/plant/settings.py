@@ -61,28 +61,17 @@ class MqttTls(BaseModel):
         return self
 
 
-class MqttSettings(BaseModel):
-    """``mqtt:``: where the cell publishes its events (docs/plant.md)."""
+class BrokerLink(BaseModel):
+    """How to reach an MQTT broker: URL, credentials, TLS."""
 
     model_config = ConfigDict(extra="forbid")
     url: str
-    site: str
-    cell: str
     username: str | None = None
     password: str | None = None
     #: A file holding the password (first line), so that cell.yaml holds no secret.
     password_file: Path | None = None
     tls: MqttTls | None = None
     keepalive_s: int = Field(30, ge=5, le=3600)
-    #: Events the outbox keeps for a broker that is away (item events are refused beyond).
-    outbox_limit: int = Field(100_000, ge=10, le=10_000_000)
-    #: How often the retained state, counters and attention are refreshed (when changed).
-    status_period_s: float = Field(1.0, ge=0.1, le=60)
-
-    @field_validator("site", "cell")
-    @classmethod
-    def _names(cls, value: str) -> str:
-        return _topic_level(value)
 
     @field_validator("url")
     @classmethod
@@ -101,7 +90,7 @@ class MqttSettings(BaseModel):
         return value
 
     @model_validator(mode="after")
-    def _credentials(self) -> "MqttSettings":
+    def _credentials(self) -> "BrokerLink":
         if self.password is not None and self.password_file is not None:
             raise ValueError("give either password or password_file, not both")
         if (self.password is not None or self.password_file is not None) and self.username is None:
@@ -121,10 +110,6 @@ class MqttSettings(BaseModel):
     def tls_enabled(self) -> bool:
         return urlsplit(self.url).scheme == "mqtts" or self.tls is not None
 
-    @property
-    def topic_root(self) -> str:
-        return f"cellctl/{self.site}/{self.cell}"
-
     def read_password(self) -> str | None:
         """The password (from password_file when given); a ConfigError names an unreadable file."""
         if self.password_file is None:
@@ -134,6 +119,26 @@ class MqttSettings(BaseModel):
         except (OSError, UnicodeDecodeError, IndexError) as err:
             raise ConfigError(f"mqtt.password_file: {self.password_file}: cannot read a password "
                               f"({getattr(err, 'strerror', None) or type(err).__name__})") from err
+
+
+class MqttSettings(BrokerLink):
+    """``mqtt:``: where the cell publishes its events (docs/plant.md)."""
+
+    site: str
+    cell: str
+    #: Events the outbox keeps for a broker that is away (item events are refused beyond).
+    outbox_limit: int = Field(100_000, ge=10, le=10_000_000)
+    #: How often the retained state, counters and attention are refreshed (when changed).
+    status_period_s: float = Field(1.0, ge=0.1, le=60)
+
+    @field_validator("site", "cell")
+    @classmethod
+    def _names(cls, value: str) -> str:
+        return _topic_level(value)
+
+    @property
+    def topic_root(self) -> str:
+        return f"cellctl/{self.site}/{self.cell}"
 
 
 Role = Literal["view", "operator", "maint"]
