@@ -33,6 +33,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
@@ -55,7 +56,19 @@ SOURCES = ("fluorescent", "led")
 METHODS = {"ga": "(a) GA alone (paper)", "full": "(b) GA + refinement", "cma": "(c) CMA-ES, same fitness",
            "sift": "(d) SIFT + RANSAC PnP"}
 AXES = ("x", "y", "z", "θ")
-TARGET = (3.0, 3.0, 10.0, 2.0)          # |mean| + 3σ goals of the project (mm, mm, mm, °)
+# What a real cell adds, each its own condition at 700 lx fluorescent unless it is the light itself.
+CONDITIONS = {
+    "lux50": "50 lx (below the paper's range; found: false allowed)",
+    "lux2000": "2000 lx (above the paper's range, clipping; found: false allowed)",
+    "calibration": "recognizer given intrinsics and hand–camera transforms off by a good calibration's error "
+                   "(uniform within f ±0.3 %, principal point ±2 px, ±0.15° / ±0.6 mm)",
+    "deformed": "the cloth warped in plane between model photo and pick (smooth, up to 3 mm)",
+    "tilt4": "the hand tilted against the belt by up to 4° (recognizer in the 6-DOF pose space)",
+    "neighbour": "a second cloth 15 mm beside the one picked, partly in view",
+    "blur_jpeg": "motion blur 2–3 px, then JPEG quality 80 (MJPEG cameras)",
+}
+MISSES_ALLOWED = ("lux50", "lux2000")
+TARGET = (2.0, 2.0, 5.0, 1.0)           # |mean| + 3σ goals of the project on every condition (mm, mm, mm, °)
 PAPER_LIMIT = (10.0, 10.0, 30.0, 10.0)  # the cloth paper's figures (vision contract)
 NOMINAL_THICKNESS_MM = 20.0             # the hand goes to the observation pose of a 20 mm cloth
 BELT_TRAVEL_MM = world.PICK_STATION_Y_MM - world.MODEL_STATION_Y_MM
@@ -88,6 +101,7 @@ class Outcome:
     found: bool
     elapsed_ms: float
     error: list[float] = field(default_factory=list)    # estimate − truth (x, y, z mm, θ °), true scenes only
+    condition: str = "light"  # "light" (the paper's lux × source grid) or one of CONDITIONS
 
 
 def wrap(angle: float) -> float:
@@ -169,11 +183,104 @@ def run(args) -> tuple[list[Outcome], dict]:
                             error = [float(v) for v in delta]
                         outcomes.append(Outcome(number, lux, source, kind, name, estimate.found,
                                                 estimate.elapsed_ms, error))
+        for condition in args.conditions:
+            outcomes += run_condition(args, cameras, condition, number, items, model, model_cam, at_photo, photo,
+                                      methods, info)
         if args.progress:
             done = [o for o in outcomes if o.item == number and o.method == "full" and o.kind == "true"]
             misses = sum(not o.found for o in done)
             print(f"No.{number} done: {len(done)} true pairs, full-pipeline misses {misses}", file=sys.stderr, flush=True)
     return outcomes, info
+
+
+def perturbed_cameras(cameras, rng: np.random.Generator):
+    """The cameras as a good calibration would give them, each error uniform
+    within its bound: focal lengths ±0.3 %, principal points ±2 px, each hand
+    camera's T_hand_cam turned by up to 0.15° about a random axis and shifted
+    by up to 0.6 mm in a random direction."""
+    update = {}
+    for side in ("left", "right"):
+        cfg = getattr(cameras, side)
+        K = cfg.K_array.copy()
+        K[0, 0] *= 1 + rng.uniform(-0.003, 0.003)
+        K[1, 1] *= 1 + rng.uniform(-0.003, 0.003)
+        K[:2, 2] += rng.uniform(-2.0, 2.0, 2)
+        axis, direction = rng.normal(size=3), rng.normal(size=3)
+        T = cfg.T_hand_cam_array.copy()
+        angle, shift = np.radians(rng.uniform(0, 0.15)), rng.uniform(0, 0.6)
+        T[:3, :3] = cv2.Rodrigues(angle * axis / np.linalg.norm(axis))[0] @ T[:3, :3]
+        T[:3, 3] += shift * direction / np.linalg.norm(direction)
+        update[side] = cfg.model_copy(update={"K": K.tolist(), "T_hand_cam": T.tolist()})
+    return cameras.model_copy(update=update)
+
+
+def neighbour_beside(target: PlacedItem, neighbour, rng: np.random.Generator, gap_mm: float = 15.0) -> PlacedItem:
+    """``neighbour`` lying ``gap_mm`` beside ``target`` across or along the belt (either side), turned at random."""
+    theta_t = np.arctan2(target.T_world_item[1, 0], target.T_world_item[0, 0])
+    theta_n = rng.uniform(-np.pi, np.pi)
+
+    def reach(item, theta, along_x: bool) -> float:
+        a, b = item.size_mm[0] / 2, item.size_mm[1] / 2
+        return abs(a * np.cos(theta)) + abs(b * np.sin(theta)) if along_x else abs(a * np.sin(theta)) + abs(b * np.cos(theta))
+
+    along_x = bool(rng.random() < 0.5)
+    distance = reach(target.item, theta_t, along_x) + reach(neighbour, theta_n, along_x) + gap_mm
+    sign = rng.choice([-1.0, 1.0])
+    x, y = target.T_world_item[0, 3], target.T_world_item[1, 3]
+    return PlacedItem(neighbour, x_mm=x + sign * distance * along_x, y_mm=y + sign * distance * (not along_x),
+                      theta_deg=float(np.degrees(theta_n)))
+
+
+def run_condition(args, cameras, condition: str, number: int, items, model, model_cam, at_photo, photo,
+                  methods: dict, info: dict) -> list[Outcome]:
+    """``args.condition_trials`` true pairs and one negative (another cloth in place) of one condition."""
+    from sim_backends.scene.camera_effects import jpeg, motion_blur
+
+    outcomes = []
+    lux = {"lux50": 50, "lux2000": 2000}.get(condition, 700)
+    for trial in range(args.condition_trials + 1):
+        kind = "true" if trial < args.condition_trials else "other"
+        rng = np.random.default_rng([args.seed, number, 7, list(CONDITIONS).index(condition), trial])
+        at_pick = at_photo.moved(dx_mm=rng.uniform(-30, 30), dy_mm=BELT_TRAVEL_MM + rng.uniform(-30, 30),
+                                 dtheta_deg=rng.uniform(-180, 180))
+        max_tilt = 4.0 if condition == "tilt4" else 1.0
+        tilt, direction = rng.uniform(0, max_tilt), rng.uniform(0, 2 * np.pi)
+        T_world_hand = nominal_hand_pose(
+            world.BELT_Z_MM + NOMINAL_THICKNESS_MM, (world.BELT_CENTRE_X_MM, world.PICK_STATION_Y_MM),
+            tilt_deg=(tilt * np.cos(direction), tilt * np.sin(direction)))
+        item_here = at_pick.item.deformed(3.0, seed=int(rng.integers(1 << 30))) if condition == "deformed" else None
+        shown_item = items[number % len(items)] if kind == "other" else (item_here or at_pick.item)
+        shown = [PlacedItem(shown_item, T_world_item=at_pick.T_world_item)]
+        if condition == "neighbour":
+            shown.append(neighbour_beside(at_pick, items[(number + 1) % len(items)], rng))
+        scene = Scene(shown, Lighting(lux, "fluorescent"), seed=int(rng.integers(1 << 30)),
+                      belt_position_mm=BELT_TRAVEL_MM + float(rng.uniform(0, 300)))
+        T_left, T_right = hand_camera_poses(cameras, T_world_hand)
+        start = time.perf_counter()
+        images = [render(RenderCamera.from_config(cameras.left, T_left), scene),
+                  render(RenderCamera.from_config(cameras.right, T_right), scene)]
+        if condition == "blur_jpeg":
+            images = [jpeg(motion_blur(image, rng.uniform(2.0, 3.0), rng.uniform(0, 180)), 80) for image in images]
+        info["render_pair_ms"].append((time.perf_counter() - start) * 1000)
+        truth = (np.array(true_pose_in_hand(model_cam, model.origin_px, at_photo, at_pick, T_world_hand))
+                 if kind == "true" else None)
+        here = methods
+        if condition == "calibration":
+            here = {k: v for k, v in make_recognizers(perturbed_cameras(cameras, rng), model, photo).items()
+                    if k in methods}
+        elif condition == "tilt4" and "full" in methods:
+            here = dict(methods, full=Recognizer(cameras, model, RecognizerSettings(pose_space="6dof")))
+        seed = int(rng.integers(1 << 30))
+        for name, method in here.items():
+            estimate = run_method(name, method, *images, seed)
+            error = []
+            if truth is not None:
+                delta = estimate.pose - truth
+                delta[3] = wrap(delta[3]) if np.isfinite(delta[3]) else np.nan
+                error = [float(v) for v in delta]
+            outcomes.append(Outcome(number, lux, "fluorescent", kind, name, estimate.found, estimate.elapsed_ms,
+                                    error, condition))
+    return outcomes
 
 
 # -- statistics -----------------------------------------------------------------
@@ -239,7 +346,9 @@ def revision() -> str:
 def summarise(outcomes: list[Outcome], info: dict, args, wall_s: float) -> str:
     by = {}
     for o in outcomes:
-        by.setdefault(o.method, []).append(o)
+        if o.condition == "light":
+            by.setdefault(o.method, []).append(o)
+    cell = [o for o in outcomes if o.condition != "light"]
     conditions = [(lux, source) for lux in args.lux for source in args.sources]
     lines = []
     command = "    .venv/bin/python bench/recognition_accuracy.py" + "".join(f" {a}" for a in reproducing_flags(args.argv))
@@ -265,6 +374,8 @@ def summarise(outcomes: list[Outcome], info: dict, args, wall_s: float) -> str:
               "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for method in args.methods:
         rows = by.get(method, [])
+        if not rows:
+            continue
         true = [o for o in rows if o.kind == "true"]
         other = [o for o in rows if o.kind == "other"]
         empty = [o for o in rows if o.kind == "empty"]
@@ -293,7 +404,7 @@ def summarise(outcomes: list[Outcome], info: dict, args, wall_s: float) -> str:
         lines.append(f"| {METHODS[method]} | {len(errors) - len(fine)} / {len(errors)} | "
                      + " | ".join(fmt(v) for v in bound) + " |")
     lines += [""]
-    if "full" in args.methods:
+    if "full" in by:
         lines += verdict(by["full"], conditions, args.items)
     # 2. per condition, full pipeline and GA, against targets
     for method in [m for m in ("full", "ga") if m in args.methods]:
@@ -312,7 +423,7 @@ def summarise(outcomes: list[Outcome], info: dict, args, wall_s: float) -> str:
                 + f" | {check(bound, TARGET)} | {check(bound, PAPER_LIMIT)} |")
         lines.append("")
     # 3. per item, like Table 2, beside the paper's Table 2
-    if "full" in args.methods:
+    if "full" in by:
         lines += ["## Per cloth — (b) GA + refinement, all conditions pooled, beside the paper's Table 2 (700 lx)", "",
                   "Each cell: ours / paper.  Mean error and 3σ (the paper's Table 2 lower row is 3σ).", "",
                   "| cloth | size, thickness | texture | misses | mean x | y | z | θ | 3σ x | y | z | θ | "
@@ -343,6 +454,8 @@ def summarise(outcomes: list[Outcome], info: dict, args, wall_s: float) -> str:
                 cells.append("/".join(fmt(v, 1) for v in bound) + (f" **{misses} miss**" if misses else ""))
             lines.append(f"| No.{number} | " + " | ".join(cells) + " |")
         lines.append("")
+    if cell:
+        lines += cell_conditions(cell, args)
     render_ms = np.array(info.get("render_pair_ms") or [np.nan])
     builds_ms = np.array(info.get("model_builds_ms") or [np.nan])
     lines += ["## Notes", "",
@@ -362,6 +475,36 @@ def summarise(outcomes: list[Outcome], info: dict, args, wall_s: float) -> str:
               "under the camera's fixed white balance; glints of the lamps mirrored in the wrinkled bag, traced "
               "per camera."] + [f"- {note}" for note in args.note] + [""]
     return "\n".join(lines)
+
+
+def cell_conditions(rows: list[Outcome], args) -> list[str]:
+    """The conditions a real cell adds: every method on each, against the targets."""
+    lines = ["## Conditions a real cell adds (each beside the light grid above)", "",
+             f"Items {format_items(args.items)}; {args.condition_trials} true pairs per item and condition plus one "
+             "negative (another cloth in the item's place, with the same condition). Targets: |mean|+3σ ≤ "
+             f"{TARGET[0]:g} mm in x and y, ≤ {TARGET[2]:g} mm in z, ≤ {TARGET[3]:g}° in θ; no misses (but at 50 "
+             "and 2000 lx); no false accepts anywhere.", ""]
+    for condition in [c for c in CONDITIONS if any(o.condition == c for o in rows)]:
+        lines.append(f"- **{condition}**: {CONDITIONS[condition]}")
+    lines += ["", "| condition | method | accepted / true | misses | false accepts | gross among accepted | "
+              "|mean|+3σ x | y | z | θ | ms median | target |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for condition in [c for c in CONDITIONS if any(o.condition == c for o in rows)]:
+        for method in args.methods:
+            here = [o for o in rows if o.condition == condition and o.method == method]
+            if not here:
+                continue
+            true = [o for o in here if o.kind == "true"]
+            false_accepts = sum(o.found for o in here if o.kind != "true")
+            _, _, bound = stats(accepted_errors(here))
+            misses = sum(not o.found for o in true)
+            ok = (check(bound, TARGET) == "✔" and false_accepts == 0 and gross(here) == 0
+                  and (misses == 0 or condition in MISSES_ALLOWED))
+            ms = np.array([o.elapsed_ms for o in here])
+            lines.append(f"| {condition} | {METHODS[method]} | {sum(o.found for o in true)} / {len(true)} | {misses} | "
+                         f"{false_accepts} / {len(here) - len(true)} | {gross(here)} | "
+                         + " | ".join(fmt(v) for v in bound) + f" | {fmt(float(np.median(ms)), 0)} | "
+                         + ("✔" if ok else "✘") + " |")
+    return lines + [""]
 
 
 def verdict(rows: list[Outcome], conditions, items) -> list[str]:
@@ -426,6 +569,10 @@ def parse(argv: list[str]):
     parser.add_argument("--lux", type=str, default=",".join(map(str, LUX)))
     parser.add_argument("--sources", type=str, default=",".join(SOURCES))
     parser.add_argument("--methods", type=str, default=",".join(METHODS))
+    parser.add_argument("--conditions", type=str, default=",".join(CONDITIONS),
+                        help="cell conditions beside the light grid (comma list, '' for none): " + ", ".join(CONDITIONS))
+    parser.add_argument("--condition-trials", type=int, default=None,
+                        help="true pairs per item and cell condition (default: --trials)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--cameras", type=Path, default=REPO / "config" / "cameras.yaml")
     parser.add_argument("--out", type=Path, default=REPO / "docs" / "recognition.md")
@@ -438,14 +585,18 @@ def parse(argv: list[str]):
     args.argv = argv
     if args.quick:
         args.items, args.lux, args.sources, args.trials = "1,6,10", "100,1300", "fluorescent,led", 2
+        args.condition_trials = args.condition_trials or 2
     try:
         args.items = parse_items(args.items)
-        args.lux = [int(v) for v in args.lux.split(",")]
+        args.lux = [int(v) for v in args.lux.split(",") if v]
+        args.conditions = [c for c in args.conditions.split(",") if c]
+        args.condition_trials = args.trials if args.condition_trials is None else args.condition_trials
         args.sources = [s for s in args.sources.split(",") if s]
         args.methods = [m for m in args.methods.split(",") if m]
     except ValueError as err:
         parser.error(str(err))
-    bad = [m for m in args.methods if m not in METHODS] + [s for s in args.sources if s not in SOURCES]
+    bad = ([m for m in args.methods if m not in METHODS] + [s for s in args.sources if s not in SOURCES]
+           + [c for c in args.conditions if c not in CONDITIONS])
     if bad or args.trials < 1 or not set(args.items) <= set(range(1, 13)):
         parser.error(f"bad --methods/--sources/--items/--trials: {bad or args.items or args.trials}")
     return args

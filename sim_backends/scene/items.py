@@ -106,6 +106,32 @@ class Item:
         return cls(name, (w_px / PX_PER_MM, h_px / PX_PER_MM), float(thickness_mm), 0,
                    np.dstack([bgr, alpha]).astype(np.float32), normals, side)
 
+    def deformed(self, amplitude_mm: float, seed: int = 0, wavelength_mm: float = 60.0) -> "Item":
+        """The same cloth after a smooth in-plane warp (it slid and creased in
+        its bag between the model photo and the pick): print, outline and
+        glint normals displaced by a random field of about ``wavelength_mm``
+        whose largest displacement is ``amplitude_mm``, zero at the centre
+        (so Σ_M's origin, near the centre, stays put)."""
+        if not 0.0 <= amplitude_mm <= 50.0:
+            raise ValueError(f"amplitude_mm must be in [0, 50], got {amplitude_mm}")
+        h_px, w_px = self.texture.shape[:2]
+        rng = np.random.default_rng([seed, 13])
+        sigma = wavelength_mm / 4.0 * PX_PER_MM
+        field_px = [cv2.GaussianBlur(rng.standard_normal((h_px, w_px)).astype(np.float32), (0, 0), sigma)
+                    for _ in range(2)]
+        field_px = [f - f[h_px // 2, w_px // 2] for f in field_px]
+        peak = max(float(np.hypot(*field_px).max()), 1e-9)
+        du, dv = (f * np.float32(amplitude_mm * PX_PER_MM / peak) for f in field_px)
+        cols, rows = np.meshgrid(np.arange(w_px, dtype=np.float32), np.arange(h_px, dtype=np.float32))
+        # A point of the print moves by (du, dv): the new texture samples the old one there minus it.
+        texture = cv2.remap(self.texture, cols - du, rows - dv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+        step = SPEC_STEP_PX
+        normals = cv2.remap(self.normals_coarse, (cols - du)[::step, ::step] / step, (rows - dv)[::step, ::step] / step,
+                            cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        normals /= np.maximum(np.linalg.norm(normals, axis=2, keepdims=True), 1e-6)
+        return Item(self.name, self.size_mm, self.thickness_mm, self.seed, texture.astype(np.float32),
+                    normals.astype(np.float32), self.side_bgr)
+
     @property
     def A_item_tex(self) -> np.ndarray:
         """3×3: texture pixel (col, row, 1) → item plane point (x_mm, y_mm, 1)."""

@@ -234,3 +234,36 @@ def test_render_does_not_keep_state_between_scenes(cameras, model_cam):
     first = render(model_cam, scene)
     render(model_cam, Scene(lighting=Lighting(300), seed=9, belt_position_mm=77.0))
     assert np.array_equal(first, render(model_cam, scene))
+
+
+def test_a_deformed_cloth_keeps_its_centre_and_moves_its_print_at_most_the_amplitude():
+    rng = np.random.default_rng(3)
+    item = Item.from_arrays(rng.random((120, 160, 3)).astype(np.float32))
+    warped = item.deformed(3.0, seed=4)
+    assert warped.texture.shape == item.texture.shape and warped.size_mm == item.size_mm
+    # Phase correlation of patches: the print at the centre stays, elsewhere it moved ≤ 3 mm (6 px at 2 px/mm).
+    def shift(row, col):
+        a = np.ascontiguousarray(item.texture[row - 16:row + 16, col - 16:col + 16, 1], np.float64)
+        b = np.ascontiguousarray(warped.texture[row - 16:row + 16, col - 16:col + 16, 1], np.float64)
+        return np.hypot(*cv2.phaseCorrelate(a, b)[0])
+    assert shift(60, 80) < 0.5
+
+    moved = [shift(r, c) for r in (20, 100) for c in (20, 140)]
+    assert max(moved) <= 6.5 and max(moved) > 0.5
+
+
+def test_motion_blur_keeps_the_mean_and_jpeg_keeps_the_size():
+    from sim_backends.scene.camera_effects import jpeg, motion_blur
+
+    image = np.random.default_rng(1).integers(0, 256, (48, 64, 3)).astype(np.uint8)
+    blurred = motion_blur(image, 2.5, 30.0)
+    assert abs(float(blurred.mean()) - float(image.mean())) < 1.0 and blurred.std() < image.std()
+    assert jpeg(image, 80).shape == image.shape
+
+
+def test_sensor_noise_is_in_every_channel(model_cam):
+    scene = Scene(lighting=Lighting(700, "fluorescent"), seed=2)
+    cam = model_cam
+    difference = render(cam, scene).astype(float) - render(cam, scene, noise=False).astype(float)
+    spread = difference.reshape(-1, 3).std(axis=0)
+    assert np.all(spread > 1.0), spread  # shot noise of a ~100 DN belt is ~4 DN in B, G and R alike
