@@ -4,10 +4,10 @@
    copy of the config with an empty ``sim.items`` and the run's seed and
    illuminance), so the plant and the controller do not share one GIL; its
    JSON line gives the URLs.
-2. The controller (:class:`cellctl.cell.controller.CellController`) runs in
-   this process on the real-protocol drivers pointed at those URLs: Modbus
-   TCP (conveyor, I/O), CANopen over SLCAN on a pty (servo), HTTP (cameras).
-   Production mode, Reset, Start.
+2. The cell (:func:`cellctl.cell.build.build_cell`, as the daemon builds it)
+   runs in this process on the real-protocol drivers pointed at those URLs:
+   Modbus TCP (conveyor, I/O), CANopen over SLCAN on a pty (servo), HTTP
+   (cameras).  Production mode, Reset, Start.
 3. A feeder puts the N items (the 12 cloths of Table 1 in turn) on the belt
    at the entry, one at a time: the next one when the previous has left the
    section before the pick station, so an index never carries a second item
@@ -436,8 +436,7 @@ def run_simulation(options: RunOptions, progress: Callable[[int, int, str], None
     ``progress(done, total, text)`` is called as items finish; ``during(controller,
     sim)`` (tests) runs in its own thread once production has started.
     """
-    from cellctl.cell.controller import CellController
-    from cellctl.cell.devices import build_devices
+    from cellctl.cell.build import CellOptions, build_cell
     from sim_backends.plant.items import BOX_COUNT, box_centre_mm
 
     if options.items < 1:
@@ -455,8 +454,12 @@ def run_simulation(options: RunOptions, progress: Callable[[int, int, str], None
     sim = SimProcess(config_path, options.speed, folder / "sim-serve.log", options.serve_timeout_s)
     controller = feeder = helper = None
     try:
-        devices = build_devices(config, sim.urls, speed=options.speed)
-        controller = CellController(config, devices, seed=options.seed, speed_fraction=options.speed_fraction)
+        controller = build_cell(config, CellOptions(
+            ledger_path=config.resolve(config.cycle.ledger), urls=sim.urls, plant_speed=options.speed,
+            seed=options.seed, speed_fraction=options.speed_fraction))
+        if controller.mode != "cell":
+            controller.close()
+            raise ConfigError(f"{options.config}: `sim run` needs the whole cell (servo link and cameras)")
         controller.start()
         t0 = sim.truth()["plant_time_s"]
         feeder = Feeder(sim, options, lambda: controller.ledger.items()).start()

@@ -1,19 +1,42 @@
-"""The cell controller: PackML machine, interlocks, pick cycle and ledger on
-the real drivers, started and stopped in order.
+"""The cell controller: the ONE owner of the running cell.
+
+:class:`CellController` owns the item ledger (opened and recovered once),
+the devices (:class:`~cellctl.cell.devices.CellDevices`), the interlock loop,
+the PackML machine with its acting-state actions, the pick cycle and manual
+motion.  It runs in one of three modes (:attr:`CellController.mode`):
+
+* ``cell`` -- the whole cell: devices with cameras, the pick cycle in Execute;
+* ``devices`` -- conveyor, I/O and (optionally) the servo link, no cameras and
+  no cycle (commissioning, ``cellctl daemon --config`` without cameras);
+* ``dry_run`` -- no devices: the acting states have no action, homing and
+  jogging move a joint table, forcing changes an output table.
+
+It is built by :func:`cellctl.cell.build.build_cell` (the daemon, ``cellctl
+sim run`` and ``cellctl sim soak`` all build it there).
 
 Start order (:meth:`CellController.start`): ledger (recover items caught
-mid-cycle by a restart) → devices (cameras, servo link) → the empty belt's
-background photo for the photo models → machine + transition recorder →
-interlock loop (5 ms, E-stop/door → quick stop + conveyor stop at once) →
-acting-state loop (Resetting, Aborting, … actions) → cycle worker.
+mid-cycle by a restart) → devices (every link proven) → the empty belt's
+background photo for the photo models (cell mode) → transition recorder →
+interlock loop (5 ms, E-stop/door → safe stop at once, retried until
+confirmed) → acting-state loop → manual motion → cycle worker.
 :meth:`close` stops them in the reverse order.
 
-Acting states (:func:`~cellctl.supervisor.packml.run_acting_state`):
-Resetting switches the compressor on, clears drive and conveyor faults and
-enables the drives; Stopping/Aborting stop the belt and (Aborting) quick-stop
-the drives; the others have no action.  :meth:`start_production` selects
-Production, resets and starts (Start is retried while the interlocks refuse
-it because the air pressure is not yet stable).
+Acting states (:func:`~cellctl.supervisor.packml.run_acting_state`, one
+thread, ``cellctl-acting``), the same in every mode with devices:
+
+* Resetting switches the compressor on, clears conveyor and drive faults and
+  enables the drives;
+* Stopping waits for the cycle to reach a safe point (its step ends), stops
+  the belt (confirmed: the drive reports zero speed) and puts the outputs in
+  their safe state, a held item kept held;
+* Aborting quick-stops the drives and stops the belt, valves untouched (a
+  held item stays held).  Aborted is reached only when both are confirmed;
+  until then the machine stays in Aborting with the reason
+  (:attr:`CellController.acting_error`) and the actions are retried.
+
+:meth:`start_production` selects Production, resets and starts (Start is
+retried while the interlocks refuse it because the air pressure is not yet
+stable).
 
 Timing: every device call of the cycle goes through :class:`Timed`, which
 adds its wall time to a bucket (belt, io, cameras, vision, sleep); the arm
@@ -30,21 +53,37 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any, Callable
 
+from cellctl.cell.devices import CellDevices
+from cellctl.cell.manual import Done, DryRunMotion, LinkMotion, ManualMotion
+from cellctl.cell.settings import BoxAssigner, cycle_settings
 from cellctl.config.cell import CellConfig
-from cellctl.errors import CellError, SupervisorError
-from cellctl.kinematics.ik import Pa10Kinematics
+from cellctl.errors import KNOWN_ERRORS, CellError, ConfigError, SupervisorError
 from cellctl.ledger import ItemState, Ledger
 from cellctl.ledger.recorder import TransitionRecorder
 from cellctl.logs import get_logger
 from cellctl.supervisor.cycle import CycleWorker, PickCycle
 from cellctl.supervisor.interlocks import InterlockConfig, InterlockLogic, InterlockLoop, IoSnapshot, device_outputs
-from cellctl.supervisor.packml import Command, PackMLMachine, State, UnitMode, run_acting_state
-from cellctl.cell.arm import MotionArm
-from cellctl.cell.devices import CellDevices
-from cellctl.cell.settings import BoxAssigner, supervisor_cycle_config
-from cellctl.cell.vision import RetryingVision
+from cellctl.supervisor.packml import Command, PackMLMachine, State, Transition, UnitMode, run_acting_state
 
 log = get_logger("cell.controller")
+
+MODES = ("cell", "devices", "dry_run")
+# PA-10-7C joint names, for a dry run without a configuration (the arm's own otherwise).
+JOINTS = ("S1", "S2", "S3", "E1", "E2", "W1", "W2")
+# Output names of the I/O coupler (coils 0-9, drivers.io.config.DEFAULT_OUTPUTS), for a dry
+# run without a configuration (the config's io.outputs otherwise).
+OUTPUTS = ("valve_1", "valve_2", "valve_3", "valve_4", "compressor", "blow_off",
+           "light_green", "light_amber", "light_red", "buzzer")
+# Stopping waits this long (real s) for the cycle's step to end at a safe point.
+STOP_CYCLE_WAIT_S = 30.0
+# An acting state whose action failed without leaving it (Aborting) is retried this often.
+ACTING_RETRY_S = 0.2
+# The acting-state loop passes every acting_period_s while no action runs; a loop that
+# has not passed for this long is stuck (real s).  An action may run for this long.
+ACTING_IDLE_STALE_S = 0.3
+ACTING_BUSY_STALE_S = 60.0
+# The belt's stop is confirmed when the drive reports zero speed within this (real s).
+BELT_STOP_CONFIRM_S = 5.0
 
 # Interlock latency under GIL contention: a busy Python thread holds the GIL
 # for up to the switch interval (docs/supervisor-timing.md).
@@ -99,7 +138,7 @@ class FeedingBelt:
                 self.conveyor.stop()
                 self.conveyor.wait_stopped(5.0)
                 return
-            except CellError as err:
+            except KNOWN_ERRORS as err:
                 if time.monotonic() > deadline:
                     raise
                 log.warning("belt_stop_retry", error=str(err))
@@ -147,7 +186,7 @@ class TimedPickCycle(PickCycle):
         try:
             record = super().run_item(item_id)
             return record
-        except CellError as err:
+        except KNOWN_ERRORS as err:
             self._notify("error", error=err)
             raise
         finally:
@@ -195,31 +234,60 @@ class ObservedVision:
 
 
 class CellController:
-    """Owns machine, interlocks, cycle worker and ledger; see the module docstring."""
+    """Owns ledger, devices, interlocks, machine, acting states, cycle and manual motion.
 
-    def __init__(self, config: CellConfig, devices: CellDevices, *, ledger_path: str | Path | None = None,
-                 photo_dir: str | Path | None = None, seed: int = 0, speed_fraction: float | None = None,
-                 interlock_config: InterlockConfig | None = None, acting_period_s: float = 0.01) -> None:
+    See the module docstring.  ``devices=None``: a dry run; ``cycle=False``: devices only.
+    :meth:`tick` runs one acting-state pass in the caller's thread (tests,
+    single-step debugging); :meth:`start` runs it in the cell's own thread.
+    """
+
+    def __init__(self, config: CellConfig | None, devices: CellDevices | None, *, cycle: bool = True,
+                 ledger_path: str | Path | None = None, photo_dir: str | Path | None = None, seed: int = 0,
+                 speed_fraction: float | None = None, interlock_config: InterlockConfig | None = None,
+                 acting_period_s: float = 0.01, machine: PackMLMachine | None = None) -> None:
+        if cycle and (devices is None or not devices.has_cameras or devices.servo is None or config is None):
+            raise ConfigError("the pick cycle needs the servo link, the model camera and the hand cameras")
+        if cycle and ledger_path is None:
+            raise ConfigError("the pick cycle needs the item ledger: drop --no-ledger (or run with --no-servo)")
         self.config = config
         self.devices = devices
-        self.ledger_path = Path(ledger_path or config.resolve(config.cycle.ledger))
-        self.photo_dir = Path(photo_dir or config.resolve(config.cycle.photo_dir))
+        self.mode = "cell" if cycle else "devices" if devices is not None else "dry_run"
+        self.ledger_path = Path(ledger_path) if ledger_path is not None else None
+        self.photo_dir = Path(photo_dir) if photo_dir is not None else (
+            Path(config.resolve(config.cycle.photo_dir)) if config is not None else None)
         self.seed = seed
-        self.speed_fraction = config.cycle.arm_speed_fraction if speed_fraction is None else speed_fraction
+        self.speed_fraction = (config.cycle.arm_speed_fraction if config is not None else 1.0) \
+            if speed_fraction is None else speed_fraction
         self.interlock_config = interlock_config or InterlockConfig()
         self.acting_period_s = acting_period_s
         self.book: dict[str, float] = defaultdict(float)
-        self.machine: PackMLMachine | None = None
+        self.machine = machine or PackMLMachine(initial=State.STOPPED, mode=UnitMode.PRODUCTION)
+        self.joints = tuple(config.arm_config().joint_names) if config is not None else JOINTS
+        self.outputs = tuple(config.io.outputs) if config is not None else OUTPUTS
+        self._output_table = {name: False for name in self.outputs}  # dry run
         self.ledger: Ledger | None = None
-        self.arm: MotionArm | None = None
+        self.arm: Any = None
+        self.vision: Any = None
         self.cycle: TimedPickCycle | None = None
         self.boxes: BoxAssigner | None = None
         self.worker: CycleWorker | None = None
         self.interlocks: InterlockLoop | None = None
-        self._recorder: TransitionRecorder | None = None
-        self._remove_recorder: Callable[[], None] | None = None
+        self.motion: ManualMotion | None = DryRunMotion(self.joints) if devices is None else None
+        #: The last transition that stopped, held or suspended the machine (for the attention list).
+        self.last_stop: Transition | None = None
+        #: Why the current acting state could not complete ("" once it did).
+        self.acting_error = ""
+        self.actions: dict[State, Callable[[], None]] = {}
+        if devices is not None:
+            self.actions = {State.RESETTING: self._on_resetting, State.STOPPING: self._on_stopping,
+                            State.ABORTING: self._on_aborting}
+        self._removers: list[Callable[[], None]] = [self.machine.add_listener(self._on_transition)]
+        self.recorder: TransitionRecorder | None = None
         self._acting_stop = threading.Event()
         self._acting_thread: threading.Thread | None = None
+        self._acting_hang = threading.Event()
+        self._acting_pass_s = time.monotonic()  # the acting loop's last pass
+        self._acting_busy: State | None = None  # the acting state whose action runs
         self._opened = False
         self.recovered: list[str] = []
         #: ``observer(kind, event)`` for "item" (item, state, seconds), "recognition"
@@ -229,7 +297,6 @@ class CellController:
     # -- life cycle --------------------------------------------------------------
 
     def start(self) -> "CellController":
-        sys.setswitchinterval(SWITCH_INTERVAL_S)
         try:
             self._start()
         except BaseException:
@@ -238,13 +305,46 @@ class CellController:
         return self
 
     def _start(self) -> None:
+        if self.ledger_path is not None:
+            self.ledger = Ledger.open(self.ledger_path)
+            self.recovered = [r.item_id for r in self.ledger.recover()]
+            if self.recovered:
+                log.warning("items_need_attention_after_restart", items=self.recovered)
+            # Commits from its own thread: no fsync inside a command or an interlock tick.
+            self.recorder = TransitionRecorder(self.ledger).start()
+            self._removers.append(self.machine.add_listener(self.recorder))
         d = self.devices
-        cycle_config = self.config.cycle
-        self.ledger = Ledger.open(self.ledger_path)
-        self.recovered = [r.item_id for r in self.ledger.recover()]
-        d.open()
-        self._opened = True
-        d.io.set_output("compressor", True)
+        if d is not None:
+            # A busy pure-Python thread may hold the GIL for the switch interval (5 ms by
+            # default): 0.5 ms keeps the 5 ms interlock tick on time (docs/supervisor-timing.md).
+            sys.setswitchinterval(SWITCH_INTERVAL_S)
+            self._opened = True
+            d.open()
+            if self.mode == "cell":
+                d.io.set_output("compressor", True)
+                self._start_cycle_parts()
+            self._removers.append(self.machine.add_guard(self._refuse_start_while_pads_hold))
+            self.interlocks = InterlockLoop(
+                self.machine, InterlockLogic(self.interlock_config),
+                lambda: IoSnapshot.from_inputs(d.io.read_inputs()),
+                device_outputs(d.servo.quick_stop if d.servo is not None else None, d.conveyor.stop),
+                clock=d.clock.now,  # pressure_stable_s in plant seconds
+            ).start()
+            if d.servo is not None:
+                self.motion = _link_motion(self.config, d.servo)
+        self._acting_stop.clear()
+        self._acting_thread = threading.Thread(target=self._acting_loop, name="cellctl-acting", daemon=True)
+        self._acting_thread.start()
+        if self.cycle is not None:
+            self.worker = CycleWorker(self.cycle).start()
+        log.info("cell_started", mode=self.mode, ledger=str(self.ledger_path), recovered=self.recovered)
+
+    def _start_cycle_parts(self) -> None:
+        from cellctl.cell.arm import MotionArm
+        from cellctl.cell.vision import RetryingVision
+        from cellctl.kinematics.ik import Pa10Kinematics
+
+        d, cycle_config = self.devices, self.config.cycle
         background = self._belt_background()
         calibration = self.config.camera_calibration()
         kin = Pa10Kinematics(self.config.arm_config())
@@ -252,41 +352,26 @@ class CellController:
         self.vision = vision = RetryingVision(calibration, background, self.photo_dir, seed=self.seed,
                                               belt_direction_px=cycle_config.belt_direction_in_model_image)
         book = self.book
-        self.boxes = boxes = BoxAssigner([b.name for b in cycle_config.boxes], cycle_config.orders,
-                                         taken=self.ledger.boxes_in_use())
-        self.machine = PackMLMachine(initial=State.STOPPED, mode=UnitMode.PRODUCTION)
-        self._remove_pad_guard = self.machine.add_guard(self._refuse_start_while_pads_hold)
-        self._recorder = TransitionRecorder(self.ledger).start()
-        self._remove_recorder = self.machine.add_listener(self._recorder)
+        self.boxes = BoxAssigner([b.name for b in cycle_config.boxes], cycle_config.orders,
+                                 taken=self.ledger.boxes_in_use())
         self.cycle = TimedPickCycle(
             ledger=self.ledger, machine=self.machine,
             belt=Timed(FeedingBelt(d.conveyor, cycle_config.belt_speed_mm_s), "belt", book),
             io=Timed(d.io, "io", book), model_camera=Timed(d.model_camera, "cameras", book),
             stereo=Timed(d.stereo, "cameras", book),
             vision=Timed(ObservedVision(vision, self.observers), "vision", book), arm=self.arm,
-            config=supervisor_cycle_config(cycle_config), box_for=boxes, sleep=self._timed_sleep,
+            config=cycle_settings(cycle_config), box_for=self.boxes, sleep=self._timed_sleep,
             book=book, arm_times=self.arm.times, observers=self.observers,
         )
-        self.interlocks = InterlockLoop(
-            self.machine, InterlockLogic(self.interlock_config),
-            lambda: IoSnapshot.from_inputs(d.io.read_inputs()),
-            device_outputs(d.servo.quick_stop, d.conveyor.stop),
-            clock=d.clock.now,  # pressure_stable_s in plant seconds
-        ).start()
-        self._acting_stop.clear()
-        self._acting_thread = threading.Thread(target=self._acting_loop, name="cellctl-acting", daemon=True)
-        self._acting_thread.start()
-        self.worker = CycleWorker(self.cycle).start()
-        log.info("cell_started", ledger=str(self.ledger_path), recovered=self.recovered)
 
     def stop_cycle(self, reason: str = "controller closing") -> None:
         """Stop the machine (if running) and the cycle worker; the rest keeps running."""
         machine = self.machine
-        if machine is not None and machine.state not in (State.STOPPED, State.ABORTED, State.ABORTING, State.STOPPING):
+        if machine.state not in (State.STOPPED, State.ABORTED, State.ABORTING, State.STOPPING):
             try:
                 machine.command(Command.STOP, source="controller", reason=reason)
-            except SupervisorError:
-                pass
+            except SupervisorError as err:
+                log.info("stop_cycle_stop_refused", error=str(err))
         if self.worker is not None:
             try:
                 self.worker.stop(30.0)
@@ -294,9 +379,35 @@ class CellController:
                 log.error("cycle_worker_stuck", error=str(err))
             self.worker = None
 
+    def controlled_stop(self, timeout_s: float = 40.0) -> str:
+        """The service's shutdown: Stop (Abort if refused), wait for Stopped or Aborted, then
+        the belt stopped and the outputs in their safe state; returns the final state's title."""
+        machine = self.machine
+        if machine.state not in (State.STOPPED, State.ABORTED, State.STOPPING, State.ABORTING, State.CLEARING):
+            try:
+                machine.command(Command.STOP, source="shutdown", reason="service stopping")
+            except SupervisorError as err:  # refused: abort instead, never stay running
+                log.error("stop_refused_at_shutdown_aborting", error=str(err))
+                machine.command(Command.ABORT, source="shutdown", reason="service stopping")
+        deadline = time.monotonic() + timeout_s
+        while machine.state not in (State.STOPPED, State.ABORTED) and time.monotonic() < deadline:
+            if not self._acting_loop_runs():
+                self.tick()  # not started, dead or stuck: complete the acting states here
+            machine.wait_change(machine.sequence, 0.01)
+        if self.devices is not None:
+            self._stop_belt()
+            self.devices.outputs_safe()
+        self._output_table = dict.fromkeys(self._output_table, False)
+        return machine.state.title
+
     def close(self) -> None:
         """Stop everything in reverse order; safe to call twice."""
         self.stop_cycle()
+        if self.motion is not None:
+            try:
+                self.motion.close()
+            except Exception as err:
+                log.error("manual_motion_close_failed", error=repr(err))
         self._acting_stop.set()
         if self._acting_thread is not None:
             self._acting_thread.join(5.0)
@@ -304,20 +415,23 @@ class CellController:
         if self.interlocks is not None:
             self.interlocks.close()
             self.interlocks = None
-        if self._opened:
+        if self._opened and self.devices is not None:
             try:
-                self.devices.servo.stop_stream()
-                self.devices.io.set_valves((1, 2, 3, 4), False)
+                if self.devices.servo is not None:
+                    self.devices.servo.stop_stream()
+                if self.mode == "cell":
+                    self.devices.io.set_valves((1, 2, 3, 4), False)
             except Exception as err:
                 log.warning("cell_outputs_on_close", error=str(err))
-        self.devices.close()
+        if self.devices is not None:
+            self.devices.close()
         self._opened = False
-        if self._remove_recorder is not None:
-            self._remove_recorder()
-            self._remove_recorder = None
-        if self._recorder is not None:
-            self._recorder.close()
-            self._recorder = None
+        for remove in reversed(self._removers):
+            remove()
+        self._removers = []
+        if self.recorder is not None:
+            self.recorder.close()
+            self.recorder = None
         if self.ledger is not None:
             self.ledger.close()
             self.ledger = None
@@ -328,10 +442,89 @@ class CellController:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+    # -- supervision -------------------------------------------------------------
+
+    def tick(self) -> bool:
+        """One acting-state pass: run the current acting state's action and complete it.
+
+        Returns True when a state was completed.  A failed action is in
+        :attr:`acting_error` until its state completes."""
+        state = self.machine.state
+        done = run_acting_state(self.machine, self.actions, source="cell", on_error=self._acting_failed)
+        if done or self.machine.state is not state:
+            self.acting_error = ""
+        return done
+
+    def supervise(self) -> None:
+        """The supervisor's check (the daemon feeds the watchdog only after it passed):
+        SupervisorError naming the thread of the cell that died, or the acting-state
+        loop when it has not passed for ``ACTING_IDLE_STALE_S`` (no action running)
+        or has run one action for ``ACTING_BUSY_STALE_S``."""
+        dead = self.threads_alive()
+        if dead:
+            raise SupervisorError(f"the {dead} thread of the cell died")
+        if self._acting_thread is None:
+            return
+        age = time.monotonic() - self._acting_pass_s
+        busy = self._acting_busy
+        if busy is None and age > ACTING_IDLE_STALE_S:
+            raise SupervisorError(f"the acting-state loop has not run for {age:.1f} s")
+        if busy is not None and age > ACTING_BUSY_STALE_S:
+            raise SupervisorError(f"the {busy.title} action has run for {age:.0f} s")
+
+    def _acting_loop_runs(self) -> bool:
+        try:
+            self.supervise()
+        except SupervisorError:
+            return False
+        return self._acting_thread is not None
+
+    def hang(self) -> None:
+        """Test hook (``cellctl daemon`` with CELLCTL_TEST_HOOKS=1, SIGUSR1): the acting-state
+        loop stops passing until close, as a deadlocked one would."""
+        self._acting_hang.set()
+
+    def threads_alive(self) -> str:
+        """"" while the interlock, acting-state and cycle threads all run; else the dead one."""
+        if self.interlocks is not None and not self.interlocks.alive:
+            return "interlocks"
+        if self._acting_thread is not None and not self._acting_thread.is_alive():
+            return "acting states"
+        if self.worker is not None and not self.worker.alive:
+            return "cycle"
+        return ""
+
     # -- operation -------------------------------------------------------------
 
-    def command(self, command: Command | str, *, reason: str = "") -> State:
-        return self.machine.command(command, source="operator", reason=reason)
+    def command(self, command: Command | str, *, source: str = "operator", reason: str = "") -> State:
+        """A PackML command; everything but Stop and Abort is refused while manual motion runs."""
+        cmd = Command.parse(command)
+        if cmd not in (Command.STOP, Command.ABORT):
+            self._refuse_during_manual_motion(cmd.title)
+        return self.machine.command(cmd, source=source, reason=reason)
+
+    def set_mode(self, mode: UnitMode | str, *, source: str = "operator") -> UnitMode:
+        self._refuse_during_manual_motion(f"mode {mode}")
+        return self.machine.set_mode(UnitMode.parse(mode), source=source)
+
+    def estop(self, reason: str = "E-stop from the control API") -> None:
+        """Quick stop first (the drives never wait for the machine), manual motion aborted,
+        then Abort unless already aborting; the quick stop's error is raised after the Abort."""
+        failure: BaseException | None = None
+        try:
+            if self.devices is not None and self.devices.servo is not None:
+                self.devices.servo.quick_stop()
+        except Exception as err:
+            failure = err
+        if self.motion is not None:
+            try:
+                self.motion.abort()  # no further homing group, no jog restart
+            except Exception as err:
+                log.error("manual_motion_abort_failed", error=str(err))
+        if self.machine.state not in (State.ABORTING, State.ABORTED):
+            self.machine.command(Command.ABORT, source="estop", reason=reason)
+        if failure is not None:
+            raise failure
 
     def start_production(self, timeout_s: float = 30.0) -> None:
         """Production mode, Reset (from Stopped/Complete, Clear first from Aborted), Start."""
@@ -364,11 +557,80 @@ class CellController:
                     raise SupervisorError(f"{command.title} refused for {timeout_s:g} s: {err}") from err
                 time.sleep(0.05)
 
-    def status(self) -> dict[str, Any]:
-        m = self.machine
+    # -- manual motion and outputs ----------------------------------------------
+
+    def home(self, joint: str | None, done: Done) -> None:
+        self.machine.require_manual_motion("homing")
+        self._manual("homing").home([joint] if joint else None, done)
+
+    def step_joint(self, joint: str, step_deg: float, done: Done) -> None:
+        self.machine.require_manual_motion("jogging")
+        self._manual("jogging").step_joint(joint, step_deg, done)
+
+    def jog_joint(self, joint: str, speed_deg_s: float) -> None:
+        self.machine.require_manual_motion("jogging")
+        self._manual("jogging").jog_joint(joint, speed_deg_s)
+
+    def step_cartesian(self, axis: str, step: float, frame: str, done: Done) -> None:
+        self.machine.require_manual_motion("jogging")
+        self._manual("jogging").step_cartesian(axis, step, frame, done)
+
+    def jog_stop(self) -> None:
+        """Ending a jog is always allowed."""
+        if self.motion is not None:
+            self.motion.jog_stop()
+
+    def motion_status(self) -> dict[str, Any]:
+        """``homed``, ``joints_deg``, ``motion`` … of the manual-motion layer ({} without one)."""
+        return self.motion.status() if self.motion is not None else {}
+
+    def force_output(self, name: str, on: bool) -> None:
+        self.machine.require_manual_motion("forcing outputs")
+        if name not in self.outputs:
+            raise SupervisorError(f"unknown output {name!r}; outputs are {', '.join(self.outputs)}")
+        if self.devices is not None:
+            self.devices.io.set_output(name, bool(on))
+        self._output_table[name] = bool(on)
+
+    def read_io(self) -> dict[str, Any]:
+        if self.devices is not None:
+            return {**self.devices.read_io(), "dry_run": False}
+        return {"outputs": dict(self._output_table), "dry_run": True}
+
+    def _manual(self, what: str) -> ManualMotion:
+        if self.motion is None:
+            raise SupervisorError(f"{what} refused: the servo link is not connected (the cell runs with --no-servo)")
+        return self.motion
+
+    def _refuse_during_manual_motion(self, what: str) -> None:
+        """The cycle and a manual motion would both stream to the drives."""
+        if self.motion is None:
+            return
+        activity = self.motion.status().get("motion", "idle")
+        if activity != "idle":
+            raise SupervisorError(f"{what} refused while manual motion runs ({activity}); "
+                                  "wait for it, `cellctl jog stop`, or `cellctl estop`")
+
+    # -- items and boxes -----------------------------------------------------------
+
+    def resolve_item(self, item_id: str, outcome: str, note: str) -> None:
+        """The operator's decision for an item that needs attention (ledger ``resolve``)."""
+        if self.ledger is None:
+            raise SupervisorError("this cell runs without the item ledger")
+        if outcome not in ("placed", "rejected"):
+            raise SupervisorError(f"outcome {outcome!r} is not one of placed, rejected")
+        try:
+            self.ledger.resolve(item_id, outcome, note)
+        except CellError as err:  # unknown item, or not one that needs attention
+            raise SupervisorError(str(err)) from err
+
+    def cycle_status(self) -> dict[str, Any] | None:
+        """The pick cycle's figures (cell mode), else None."""
+        if self.mode != "cell":
+            return None
         return {
-            "state": m.state.title if m else None,
-            "mode": m.mode.title if m else None,
+            "state": self.machine.state.title,
+            "mode": self.machine.mode.title,
             "last_error": self.worker.last_error if self.worker else "",
             "items_done": self.worker.items_done if self.worker else 0,
             "boxes": self.boxes_status(),
@@ -391,8 +653,8 @@ class CellController:
         Only while the cycle is not running (Stopped, Idle, Aborted, Complete) and no
         item is in the pads or on its way to a box; recorded in the ledger (a new box
         set), after which every box is free again.  Returns the new set's number."""
-        if self.machine is None or self.ledger is None or self.boxes is None:
-            raise SupervisorError("the cell is not started")
+        if self.boxes is None or self.ledger is None:
+            raise SupervisorError("this cell runs without the pick cycle (no boxes to exchange)")
         state = self.machine.state
         if state not in self.BOX_EXCHANGE_STATES:
             allowed = ", ".join(s.title for s in self.BOX_EXCHANGE_STATES)
@@ -406,18 +668,10 @@ class CellController:
         log.info("boxes_exchanged", box_set=number)
         return number
 
-    def threads_alive(self) -> str:
-        """"" while the interlock, acting-state and cycle threads all run; else the dead one."""
-        if self.interlocks is not None and not self.interlocks.alive:
-            return "interlocks"
-        if self._acting_thread is not None and not self._acting_thread.is_alive():
-            return "acting states"
-        if self.worker is not None and not self.worker.alive:
-            return "cycle"
-        return ""
-
     def drive_faults(self) -> dict[str, str]:
         """Drives that report a fault: name -> "fault code 0x…" (for the operator)."""
+        if self.devices is None or self.devices.servo is None:
+            return {}
         faults = {}
         for name, state in self.devices.servo.states().items():
             if not state.connected:
@@ -441,14 +695,14 @@ class CellController:
         not a photo with the item in it (every model would be cut against it)."""
         import cv2
 
-        from cellctl.supervisor.cycle import CycleConfig as SupervisorCycleConfig
+        from cellctl.supervisor.cycle import CycleSettings
         from cellctl.supervisor.vision_adapter import _write_atomically
 
         saved = self.photo_dir / "background.png"
-        eye = SupervisorCycleConfig().arrival_photo_eye
+        eye = CycleSettings().arrival_photo_eye
         try:
             occupied = bool(self.devices.conveyor.photo_eyes()[eye])
-        except (CellError, KeyError) as err:
+        except (*KNOWN_ERRORS, KeyError) as err:
             log.warning("background_eye_unreadable", error=str(err))
             occupied = True
         if occupied and saved.is_file():
@@ -472,18 +726,37 @@ class CellController:
         self.book["sleep"] += time.perf_counter() - started
 
     def _acting_loop(self) -> None:
-        actions = {
-            State.RESETTING: self._on_resetting,
-            State.STOPPING: self._on_stopping,
-            State.ABORTING: self._on_aborting,
-        }
+        m = self.machine
         while not self._acting_stop.is_set():
-            m = self.machine
+            if self._acting_hang.is_set():
+                log.warning("test_hook_acting_loop_hangs")
+                self._acting_stop.wait()
+                return
+            self._acting_pass_s = time.monotonic()
             sequence = m.sequence
             if m.state.is_acting and m.state is not State.EXECUTE:
-                run_acting_state(m, actions, source="controller")
+                self._acting_busy = m.state
+                try:
+                    self.tick()
+                finally:
+                    self._acting_busy = None
+                    self._acting_pass_s = time.monotonic()
+                if m.sequence == sequence:  # not completed (an Aborting not confirmed): retry later
+                    self._acting_stop.wait(ACTING_RETRY_S)
                 continue
             m.wait_change(sequence, self.acting_period_s)
+
+    def _acting_failed(self, state: State, error: BaseException) -> None:
+        self.acting_error = f"{state.title}: {error}"
+
+    def _on_transition(self, transition: Transition) -> None:
+        if transition.to_state in (State.ABORTING, State.STOPPING, State.HOLDING, State.SUSPENDING):
+            self.last_stop = transition
+            if transition.to_state in (State.ABORTING, State.STOPPING) and self.motion is not None:
+                try:
+                    self.motion.abort()
+                except Exception as err:
+                    log.error("manual_motion_abort_failed", error=str(err))
 
     def _refuse_start_while_pads_hold(self, state: State, command: Command) -> str | None:
         """Start is refused while a vacuum switch still reports a held item.
@@ -499,14 +772,14 @@ class CellController:
         if blocker is not None:
             try:
                 blocked = self.devices.conveyor.photo_eyes()[self.cycle.config.arrival_photo_eye]
-            except CellError as err:
+            except KNOWN_ERRORS as err:
                 return f"cannot read the photo-eyes before Start: {err}"
             if blocked:
                 return (f"item {blocker} (needs attention) lies in the model station's photo-eye beam: "
                         "take it off the belt and resolve it before Start")
         try:
             vacuum = self.devices.io.read_inputs().vacuum
-        except CellError as err:
+        except KNOWN_ERRORS as err:
             return f"cannot read the vacuum switches before Start: {err}"
         held = [str(pad) for pad, on in enumerate(vacuum, start=1) if on]
         if held and self.ledger is not None and self.ledger.items(states=(ItemState.HELD,)):
@@ -516,26 +789,47 @@ class CellController:
                     "and put it aside before Start")
         return None
 
+    def _stop_belt(self) -> None:
+        """Stop the belt and confirm it: the drive reports zero speed (DriverError otherwise)."""
+        conveyor = self.devices.conveyor
+        conveyor.stop()
+        conveyor.wait_stopped(BELT_STOP_CONFIRM_S)
+
     def _on_resetting(self) -> None:
         d = self.devices
         d.io.set_output("compressor", True)
         if d.conveyor.faults():
             d.conveyor.reset_fault()
-        states = d.servo.states()
-        if any(s.fault_code or s.power_state.name == "FAULT" for s in states.values()):
-            d.servo.fault_reset()
-        d.servo.enable(timeout_s=5.0)
+        if d.servo is not None:
+            states = d.servo.states()
+            if any(s.fault_code or s.power_state.name == "FAULT" for s in states.values()):
+                d.servo.fault_reset()
+            d.servo.enable(timeout_s=5.0)
 
     def _on_stopping(self) -> None:
-        self.devices.conveyor.stop()
+        if self.worker is not None and not self.worker.wait_at_rest(STOP_CYCLE_WAIT_S):
+            raise SupervisorError(f"the pick cycle did not reach a safe point within {STOP_CYCLE_WAIT_S:g} s")
+        self._stop_belt()
+        self.devices.outputs_safe()
 
     def _on_aborting(self) -> None:
+        """Quick stop and belt stop, both tried; raises (the machine stays in Aborting) unless
+        both are confirmed.  The valves of a held item stay open (the interlock rule)."""
         d = self.devices
         errors = []
-        for action in (d.servo.quick_stop, d.conveyor.stop):
+        actions = [("quick stop", d.servo.quick_stop)] if d.servo is not None else []
+        for name, action in actions + [("belt stop", self._stop_belt)]:
             try:
                 action()
-            except Exception as err:
-                errors.append(str(err))
+            except Exception as err:  # any failure of a stop is "not confirmed"
+                errors.append(f"{name} not confirmed: {err}")
         if errors:
-            log.error("abort_actions_failed", errors=errors)
+            raise SupervisorError("; ".join(errors))
+
+
+def _link_motion(config: CellConfig | None, link: Any) -> LinkMotion:
+    from cellctl.kinematics.ik import Pa10Kinematics
+    from cellctl.motion.workspace import Workspace
+
+    kin = Pa10Kinematics(config.arm_config())
+    return LinkMotion(link, kin, Workspace(kin))

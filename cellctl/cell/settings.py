@@ -1,11 +1,11 @@
 """The cycle's settings from the ONE cycle configuration, and box assignment.
 
 ``cellctl.config.cell.CycleConfig`` (the ``cycle:`` section of cell.yaml) is
-the source; :func:`supervisor_cycle_config` derives the supervisor's
-:class:`cellctl.supervisor.cycle.CycleConfig` from it, so nobody edits two.
+the source; :func:`cycle_settings` derives the supervisor's
+:class:`cellctl.supervisor.cycle.CycleSettings` from it, so nobody edits two.
 
 >>> from cellctl.config.cell import CycleConfig
->>> c = supervisor_cycle_config(CycleConfig(pick_retries=2, model_station_y_mm=-900, pick_station_y_mm=0))
+>>> c = cycle_settings(CycleConfig(pick_retries=2, model_station_y_mm=-900, pick_station_y_mm=0))
 >>> c.model_to_pick_mm, c.max_pick_attempts, c.correction_tolerance_mm
 (900.0, 3, 2.0)
 >>> boxes = BoxAssigner(["box-01", "box-02"], orders={"item-b": "box-02"})
@@ -25,13 +25,13 @@ from __future__ import annotations
 import threading
 from collections.abc import Iterable
 
-from cellctl.config.cell import CycleConfig as CellCycleConfig
+from cellctl.config.cell import CycleConfig
 from cellctl.errors import ConfigError, SupervisorError
-from cellctl.supervisor.cycle import CycleConfig as SupervisorCycleConfig
+from cellctl.supervisor.cycle import CycleSettings
 
 
-def supervisor_cycle_config(cycle: CellCycleConfig, *, grab_timeout_s: float = 5.0,
-                            arrival_timeout_s: float = 5.0, index_timeout_s: float | None = None) -> SupervisorCycleConfig:
+def cycle_settings(cycle: CycleConfig, *, grab_timeout_s: float = 5.0,
+                   arrival_timeout_s: float = 5.0, index_timeout_s: float | None = None) -> CycleSettings:
     """The supervisor's settings derived from the cell's ``cycle:`` section.
 
     Arrival is polled with a short timeout (the worker loops; an empty belt is
@@ -41,7 +41,7 @@ def supervisor_cycle_config(cycle: CellCycleConfig, *, grab_timeout_s: float = 5
     if travel_mm <= 0:
         raise ConfigError(f"cycle.pick_station_y_mm ({cycle.pick_station_y_mm}) must lie downstream of "
                           f"cycle.model_station_y_mm ({cycle.model_station_y_mm})")
-    return SupervisorCycleConfig(
+    return CycleSettings(
         arrival_timeout_s=arrival_timeout_s,
         model_to_pick_mm=float(travel_mm),
         centre_items=cycle.centre_items_at_pick,

@@ -136,45 +136,33 @@ def _find_item_advice(step: str) -> str:
     }.get(step, "Look along the belt, in the pads and at the box rack.")
 
 
-def operator_attention(controller: Any) -> list[dict[str, str]]:
-    """The findings of a running :class:`~cellctl.daemon.controller.PackMLController`."""
-    machine = controller.machine
-    state = machine.state.title
-    last = getattr(controller, "last_stop", None)
+def operator_attention(cell: Any) -> list[dict[str, str]]:
+    """The findings of a running :class:`~cellctl.cell.controller.CellController`."""
+    state = cell.machine.state.title
+    last = cell.last_stop
     inputs = None
     io_error = ""
     compressor_on = True
-    if controller.devices is not None:
+    if cell.devices is not None:
         try:
-            io = controller.devices.read_io()
+            io = cell.devices.read_io()
             inputs = io.get("inputs")
             compressor_on = bool((io.get("outputs") or {}).get("compressor", True))
         except Exception as err:  # a DriverError: the coupler is the finding
             io_error = str(err)
-    drive_faults: dict[str, str] = {}
+    try:
+        drive_faults = cell.drive_faults()
+    except Exception as err:
+        drive_faults = {"link": f"cannot read the drives: {err}"}
     flagged: list[dict[str, Any]] = []
     held_item = None
-    cycle_error = ""
-    boxes = None
-    cell = getattr(controller, "cell", None)
-    if cell is not None:
-        boxes = cell.boxes_status() if hasattr(cell, "boxes_status") else None
-        try:
-            drive_faults = cell.drive_faults()
-        except Exception as err:
-            drive_faults = {"link": f"cannot read the drives: {err}"}
-        ledger = cell.ledger
-        if ledger is not None:
-            flagged = [r.as_dict() for r in ledger.items(states=("needs_attention",))]
-            held = ledger.items(states=("held",))
-            held_item = held[0].item_id if held else None
-        if cell.worker is not None:
-            cycle_error = cell.worker.last_error if state == "Aborted" else ""
-    homing_error = ""
-    motion = getattr(controller, "motion", None)
-    if motion is not None:
-        homing_error = motion.status().get("homing_error", "") or ""
+    if cell.ledger is not None and cell.mode == "cell":
+        flagged = [r.as_dict() for r in cell.ledger.items(states=("needs_attention",))]
+        held = cell.ledger.items(states=("held",))
+        held_item = held[0].item_id if held else None
+    cycle_error = cell.worker.last_error if cell.worker is not None and state == "Aborted" else ""
+    homing_error = cell.motion_status().get("homing_error", "") or ""
     return findings_for(state=state, stop_reason=last.reason if last else "", stop_source=last.source if last else "",
                         inputs=inputs, io_error=io_error, drive_faults=drive_faults, flagged_items=flagged,
                         held_item=held_item, cycle_error=cycle_error, homing_error=homing_error,
-                        compressor_on=compressor_on, boxes=boxes)
+                        compressor_on=compressor_on, boxes=cell.boxes_status())

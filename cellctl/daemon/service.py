@@ -1,19 +1,23 @@
 """``cellctl daemon``: wiring and lifecycle of the long-running service.
 
-Start-up: logs (structlog JSON on stdout → journald), configuration, devices
-(none with ``--dry-run``), the ledger (``recover()`` once), the PackML
-machine, the control API socket, the supervisor loop; then ``READY=1`` —
-every driver is connected by then.  ``STATUS=`` follows every PackML
-transition; ``WATCHDOG=1`` is sent only while the supervisor loop's heartbeat
-is fresh (:class:`~cellctl.daemon.notify.WatchdogPinger`).
+Start-up: logs (structlog JSON on stdout → journald), configuration, the
+cell (:func:`cellctl.cell.build.build_cell`: ledger recovered once, devices
+proven, interlocks, acting states, cycle -- none of it wired here), the
+control API socket on an :class:`~cellctl.daemon.controller.ApiController`,
+the supervisor loop; then ``READY=1`` — every driver is connected by then.
+``STATUS=`` follows every PackML transition; ``WATCHDOG=1`` is sent only while
+the supervisor loop's heartbeat is fresh
+(:class:`~cellctl.daemon.notify.WatchdogPinger`), and the loop beats only
+after a supervisor tick that passed (every thread of the cell alive).
 
-SIGTERM/SIGINT → ``STOPPING=1`` → controlled stop (PackML Stop: motion stopped
-under control, conveyor stopped, outputs to their safe state) → API closed →
-exit 0.
+SIGTERM/SIGINT → ``STOPPING=1`` → controlled stop (PackML Stop: the cycle
+stops at a safe point, conveyor stopped, outputs to their safe state) → API
+closed → exit 0.
 
 Test hook: with ``CELLCTL_TEST_HOOKS=1`` in the environment, SIGUSR1 makes
-the supervisor loop hang (it stops beating and ticking until shutdown), so a
-test can show that the watchdog pings stop.  Without the variable SIGUSR1 is
+the cell's acting-state loop hang (:meth:`CellController.hang`): the
+supervisor tick fails from then on, so a test can show that the watchdog
+pings stop.  Without the variable SIGUSR1 is
 logged and ignored.
 """
 
@@ -28,13 +32,14 @@ from pathlib import Path
 from typing import Any
 
 from cellctl import logs
+from cellctl.cell.build import CellOptions, build_cell
 from cellctl.daemon.audit import AuditLog
-from cellctl.daemon.controller import PackMLController
+from cellctl.daemon.controller import ApiController
 from cellctl.daemon.logbuffer import LogBuffer
 from cellctl.daemon.notify import Heartbeat, Notifier, WatchdogPinger, watchdog_interval_s
 from cellctl.daemon.server import ControlServer
-from cellctl.errors import CellError
-from cellctl.supervisor.packml import PackMLMachine, Transition
+from cellctl.errors import KNOWN_ERRORS
+from cellctl.supervisor.packml import Transition
 
 DEFAULT_SOCKET = "/run/cellctl/control.sock"       # RuntimeDirectory=cellctl
 DEFAULT_LEDGER = "/var/lib/cellctl/ledger.sqlite3"  # StateDirectory=cellctl (CycleConfig.ledger)
@@ -63,28 +68,23 @@ class DaemonOptions:
 
 
 class SupervisorLoop:
-    """The supervisor's periodic loop: beat the heartbeat, tick the machine."""
+    """The daemon's periodic loop: one supervisor tick, then the heartbeat.
 
-    def __init__(self, controller: PackMLController, heartbeat: Heartbeat, period_s: float,
-                 alive: Any = None) -> None:
+    ``controller.tick()`` raises when the cell is not healthy (a thread of the
+    cell died); the heartbeat is beaten only after a tick that passed, so
+    systemd's watchdog restarts a daemon whose cell stopped working."""
+
+    def __init__(self, controller: Any, heartbeat: Heartbeat, period_s: float) -> None:
         self.controller = controller
-        #: ``alive() -> str``: "" while every thread of the cell runs, else what died
-        #: (then the loop stops beating: systemd's watchdog restarts the service).
-        self.alive = alive
-        self._dead_reported = False
         self.heartbeat = heartbeat
         self.period_s = period_s
+        self._failing = ""
         self._stop = threading.Event()
-        self._hang = threading.Event()
         self._thread = threading.Thread(target=self._run, name="cellctl-supervisor", daemon=True)
         self.log = logs.get_logger("daemon.loop")
 
     def start(self) -> None:
         self._thread.start()
-
-    def hang(self) -> None:
-        """Test hook: the loop stops beating (as a deadlocked loop would)."""
-        self._hang.set()
 
     def stop(self) -> None:
         self._stop.set()
@@ -92,21 +92,17 @@ class SupervisorLoop:
 
     def _run(self) -> None:
         while not self._stop.wait(self.period_s):
-            if self._hang.is_set():
-                self.log.warning("test hook: supervisor loop hangs until shutdown")
-                self._stop.wait()
-                return
-            dead = self.alive() if self.alive is not None else ""
-            if dead:
-                if not self._dead_reported:
-                    self.log.error("a thread of the cell died; watchdog pings stop", thread=dead)
-                    self._dead_reported = True
-                continue
-            self.heartbeat.beat()
             try:
                 self.controller.tick()
-            except Exception as err:  # keep looping; the machine aborts on action failures
-                self.log.error("supervisor tick failed", error=repr(err))
+            except Exception as err:  # no beat: the watchdog pings stop
+                if repr(err) != self._failing:
+                    self.log.error("supervisor tick failed; watchdog pings stop", error=repr(err))
+                    self._failing = repr(err)
+                continue
+            if self._failing:
+                self.log.info("supervisor tick passes again", was=self._failing)
+                self._failing = ""
+            self.heartbeat.beat()
 
 
 def status_line(snapshot: dict[str, Any]) -> str:
@@ -116,53 +112,6 @@ def status_line(snapshot: dict[str, Any]) -> str:
     'PackML Idle (4), mode Production'
     """
     return f"PackML {snapshot['state']} ({snapshot['state_current']}), mode {snapshot['unit_mode']}"
-
-
-def has_cameras(config: Any) -> bool:
-    """True when the configuration names the model camera and the hand pair:
-    the whole cell, with the pick cycle."""
-    if config is None:
-        return False
-    devices = getattr(config.cameras, "devices", None) or {}
-    return all(name in devices for name in ("model", "left", "right"))
-
-
-def make_motion(config: Any, link: Any) -> Any:
-    """Homing and jogging on ``link`` (:class:`cellctl.daemon.motion.DaemonMotion`)."""
-    from cellctl.daemon.motion import DaemonMotion
-    from cellctl.kinematics.ik import Pa10Kinematics
-    from cellctl.motion.workspace import Workspace
-
-    kin = Pa10Kinematics(config.arm_config())
-    return DaemonMotion(link, kin, Workspace(kin))
-
-
-def start_cell(config: Any, ledger_path: Path | None, options: "DaemonOptions") -> tuple[Any, Any, Any]:
-    """Build and start the cell controller on the configured drivers.
-
-    Returns ``(cell, devices, motion)``: ``devices`` is the API's view of the
-    drivers (stops, safe outputs, forcing), ``motion`` homing and jogging.
-    Every link is proven before this returns (READY=1 follows it)."""
-    from cellctl.cell.controller import CellController
-    from cellctl.cell.devices import build_devices
-    from cellctl.daemon.devices import CellDeviceSet
-    from cellctl.errors import ConfigError
-
-    if ledger_path is None:
-        raise ConfigError("the pick cycle needs the item ledger: drop --no-ledger (or run with --no-servo)")
-    built = build_devices(config, speed=options.plant_speed)
-    cell = CellController(config, built, ledger_path=ledger_path, seed=options.seed)
-    try:
-        cell.start()  # opens and proves the servo link, the cameras and the coupler
-        built.conveyor.status()  # proves the conveyor link
-        devices = CellDeviceSet(built.conveyor, built.io, built.servo, owned=False)
-        motion = make_motion(config, built.servo)
-    except BaseException:
-        cell.close()
-        raise
-    if cell.recovered:
-        logs.get_logger("daemon").warning("items need attention after restart", items=cell.recovered)
-    return cell, devices, motion
 
 
 def load_config(path: Path | None) -> Any:
@@ -184,15 +133,15 @@ def run(options: DaemonOptions) -> int:
 
     closers: list[Any] = []  # closed in reverse order on the way out
     stop = threading.Event()
-    loop: SupervisorLoop | None = None
+    cell: Any = None
 
     def on_signal(signum: int, _frame: Any) -> None:
         log.info("signal received", signal=signal.Signals(signum).name)
         stop.set()
 
     def on_test_hook(_signum: int, _frame: Any) -> None:
-        if os.environ.get(TEST_HOOKS_ENV) == "1" and loop is not None:
-            loop.hang()
+        if os.environ.get(TEST_HOOKS_ENV) == "1" and cell is not None:
+            cell.hang()
         else:
             log.warning("SIGUSR1 ignored (test hooks are off)")
 
@@ -202,60 +151,19 @@ def run(options: DaemonOptions) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGUSR1, on_test_hook)
     try:
-        devices = None
-        cell = None
-        motion = None
-        ledger = None
         ledger_path = options.ledger_path
         if options.ledger_from_config and config is not None:
             ledger_path = config.resolve(config.cycle.ledger)
-        if not options.dry_run and options.servo and has_cameras(config):
-            # The whole cell: the cell controller owns ledger, machine, interlocks,
-            # acting states and the pick cycle; the API drives its machine.
-            cell, devices, motion = start_cell(config, ledger_path, options)
-            closers.append(cell.close)
-            machine, ledger = cell.machine, cell.ledger
-        else:
-            if not options.dry_run:
-                from cellctl.daemon.devices import connect_devices
-
-                devices = connect_devices(config, with_servo=options.servo)
-                closers.append(devices.close)
-                if devices.servo is not None:
-                    motion = make_motion(config, devices.servo)
-            machine = PackMLMachine()
-            if ledger_path is not None:
-                from cellctl.ledger import Ledger, TransitionRecorder
-
-                ledger = Ledger.open(ledger_path)
-                closers.append(ledger.close)
-                recovered = ledger.recover()
-                if recovered:
-                    log.warning("items need attention after restart", items=[r.item_id for r in recovered])
-                # Commits from its own thread: no fsync inside a command or an interlock tick.
-                recorder = TransitionRecorder(ledger).start()
-                machine.add_listener(recorder)
-                closers.append(recorder.close)
+        cell = build_cell(config, CellOptions(dry_run=options.dry_run, servo=options.servo, ledger_path=ledger_path,
+                                              plant_speed=options.plant_speed, seed=options.seed))
+        closers.append(cell.close)
+        cell.start()  # every link proven before READY=1
+        machine = cell.machine
         audit = AuditLog(options.audit_path)
         closers.append(audit.close)
 
-        outputs = tuple(config.io.outputs) if config is not None else None
-        controller = PackMLController(machine, devices=devices, ledger=ledger, log_buffer=log_buffer,
-                                      complete_acting_states=cell is None, cell=cell, motion=motion,
-                                      **({"outputs": outputs} if outputs else {}))
+        controller = ApiController(cell, log_buffer=log_buffer)
         closers.append(controller.close)
-
-        if devices is not None and cell is None:
-            # A busy pure-Python thread may hold the GIL for the switch interval
-            # (5 ms by default): 0.5 ms keeps the 5 ms interlock tick on time
-            # (cellctl.supervisor.interlocks, "Threading model").
-            sys.setswitchinterval(0.0005)
-            from cellctl.supervisor.interlocks import InterlockConfig, InterlockLogic, InterlockLoop, device_outputs
-
-            interlocks = InterlockLoop(machine, InterlockLogic(InterlockConfig()), devices.read_interlock_inputs,
-                                       device_outputs(devices.quick_stop, devices.stop_conveyor))
-            interlocks.start()
-            closers.append(interlocks.close)
         notifier = Notifier.from_environ()
 
         metrics = None
@@ -264,8 +172,7 @@ def run(options: DaemonOptions) -> int:
 
             metrics = Metrics()
             machine.add_listener(metrics.on_transition)
-            if cell is not None:
-                cell.observers.append(metrics.on_cycle_event)
+            cell.observers.append(metrics.on_cycle_event)
             port = metrics.serve(options.metrics_port)
             closers.append(metrics.close)
             log.info("metrics endpoint", url=f"http://127.0.0.1:{port}/metrics")
@@ -281,13 +188,16 @@ def run(options: DaemonOptions) -> int:
 
         machine.add_listener(publish)
 
-        server = ControlServer(options.socket_path, controller, audit, metrics=metrics)
+        from cellctl.daemon.storage import guard_daemon  # no action without its record (disk full)
+
+        storage = guard_daemon(controller, audit, ledger_path, recorders=[cell.recorder])
+        closers.append(storage.close)
+        server = ControlServer(options.socket_path, controller, audit, metrics=metrics, storage=storage)
         server.start()
         closers.append(server.close)
 
         heartbeat = Heartbeat()
-        loop = SupervisorLoop(controller, heartbeat, options.period_s,
-                              alive=cell.threads_alive if cell is not None else None)
+        loop = SupervisorLoop(controller, heartbeat, options.period_s)
         loop.start()
         closers.append(loop.stop)
 
@@ -308,7 +218,7 @@ def run(options: DaemonOptions) -> int:
         notifier.stopping("controlled stop")
         try:
             final = controller.controlled_stop()
-        except CellError as err:
+        except KNOWN_ERRORS as err:
             # Exit non-zero: systemd records the failure; the unit's KillMode ends the rest.
             log.error("controlled stop incomplete", error=str(err))
             return 1

@@ -110,7 +110,7 @@ class Vision(Protocol):
         """Save the model photo and build its photo model; return both paths.
 
         A vision may also offer ``belt_offset_mm(item_id)``: the item's centre
-        along the belt relative to the model station, mm (``CycleConfig.centre_items``)."""
+        along the belt relative to the model station, mm (``CycleSettings.centre_items``)."""
 
     def recognize(self, item_id: str, left: Any, right: Any) -> Pose:
         """Recognise the item's photo model in a stereo pair."""
@@ -133,7 +133,10 @@ class Arm(Protocol):
 
 
 @dataclass(frozen=True)
-class CycleConfig:
+class CycleSettings:
+    """The pick cycle's settings (derived from the ``cycle:`` section of the cell
+    configuration by :func:`cellctl.cell.settings.cycle_settings`)."""
+
     pads: tuple[int, ...] = (1, 2, 3, 4)
     arrival_photo_eye: str = "model_station"
     arrival_timeout_s: float = 60.0
@@ -190,7 +193,7 @@ class PickCycle:
 
     def __init__(self, *, ledger: Ledger, machine: PackMLMachine, belt: Belt, io: Valves,
                  model_camera: ModelCamera, stereo: StereoCamera, vision: Vision, arm: Arm,
-                 config: CycleConfig | None = None,
+                 config: CycleSettings | None = None,
                  box_for: Callable[[str], str] = own_box_per_item,
                  sleep: Callable[[float], None] = time.sleep) -> None:
         self.ledger = ledger
@@ -201,7 +204,7 @@ class PickCycle:
         self.stereo = stereo
         self.vision = vision
         self.arm = arm
-        self.config = config or CycleConfig()
+        self.config = config or CycleSettings()
         self.box_for = box_for
         self._sleep = sleep
 
@@ -475,6 +478,9 @@ class CycleWorker:
         self._thread: threading.Thread | None = None
         self.last_error: str = ""
         self.items_done = 0
+        # Set while the worker is outside an item (at a safe point).
+        self._at_rest = threading.Event()
+        self._at_rest.set()
 
     def start(self) -> "CycleWorker":
         if self._thread is not None:
@@ -497,6 +503,10 @@ class CycleWorker:
         """True while the worker's thread runs (the daemon's watchdog gate)."""
         return self._thread is not None and self._thread.is_alive()
 
+    def wait_at_rest(self, timeout_s: float) -> bool:
+        """Wait until the worker is outside an item (its step ended at a safe point); False on timeout."""
+        return self._at_rest.wait(timeout_s)
+
     def __enter__(self) -> "CycleWorker":
         return self.start()
 
@@ -508,6 +518,7 @@ class CycleWorker:
             if self.machine.state is not State.EXECUTE:
                 self.machine.wait_change(self.machine.sequence, self._poll_s)
                 continue
+            self._at_rest.clear()
             try:
                 self.run_once()
             except CycleInterrupted as err:
@@ -516,6 +527,8 @@ class CycleWorker:
                 self._fail(str(err))
             except Exception as err:  # a bug: still never leave the cell running blind
                 self._fail(f"{type(err).__name__}: {err}")
+            finally:
+                self._at_rest.set()
 
     def run_once(self) -> ItemRecord | None:
         """Resume a left-over item or take the next arrival, to its end."""

@@ -254,7 +254,8 @@ class InterlockLogic:
             return None
 
 
-def device_outputs(quick_stop: Callable[[], None], stop_conveyor: Callable[[], None]) -> Callable[[InterlockResult], None]:
+def device_outputs(quick_stop: Callable[[], None] | None,
+                   stop_conveyor: Callable[[], None]) -> Callable[[InterlockResult], None]:
     """An ``apply_outputs`` for real devices, e.g.
     ``device_outputs(servo.quick_stop, conveyor.stop)``.
 
@@ -269,6 +270,8 @@ def device_outputs(quick_stop: Callable[[], None], stop_conveyor: Callable[[], N
             return
         errors = []
         for action in (quick_stop, stop_conveyor):
+            if action is None:  # no servo link (a cell run with conveyor and I/O only)
+                continue
             try:
                 action()
             except Exception as err:  # try the other one anyway

@@ -475,14 +475,19 @@ class PackMLMachine:
 
 
 Action = Callable[[], None]
+ErrorHook = Callable[[State, BaseException], None]
 
 
-def run_acting_state(machine: PackMLMachine, actions: Mapping[State, Action], *, source: str = "machine") -> bool:
+def run_acting_state(machine: PackMLMachine, actions: Mapping[State, Action], *, source: str = "machine",
+                     on_error: ErrorHook | None = None) -> bool:
     """Run the action of the current acting state, then complete it (SC).
 
     Execute is left alone (the cycle worker owns it).  An action that raises
-    aborts the machine with the error as the reason; Aborting itself always
-    completes to Aborted.  Returns True if a state was completed.
+    aborts the machine with the error as the reason.  Aborting is completed
+    only when its action succeeded: a stop that was not confirmed must not
+    look like one that was, so the machine stays in Aborting and the caller
+    runs the action again.  ``on_error(state, error)`` is told every failure
+    (the cell shows it in ``status``).  Returns True if a state was completed.
     """
     state = machine.state
     if not state.is_acting or state is State.EXECUTE:
@@ -493,12 +498,14 @@ def run_acting_state(machine: PackMLMachine, actions: Mapping[State, Action], *,
             action()
     except Exception as err:
         log.error("acting_state_failed", state=state.title, error=str(err))
+        if on_error is not None:
+            on_error(state, err)
         if state is not State.ABORTING:
             try:
                 machine.command(Command.ABORT, source=source, reason=f"{state.title} action failed: {err}")
-            except SupervisorError:
-                pass  # already aborting or aborted because of something else
-            return False
+            except SupervisorError as refused:
+                log.info("acting_state_abort_refused", state=state.title, error=str(refused))
+        return False
     try:
         machine.state_complete(state, source=source)
     except SupervisorError:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from cellctl.cell.settings import BoxAssigner, supervisor_cycle_config
+from cellctl.cell.settings import BoxAssigner, cycle_settings
 from cellctl.config.cell import CycleConfig, load_cell_config
 from cellctl.errors import ConfigError, SupervisorError
 
@@ -13,7 +13,7 @@ def test_supervisor_settings_follow_the_cell_cycle_section():
     cycle = CycleConfig(model_station_y_mm=-1000, pick_station_y_mm=200, belt_speed_mm_s=400, pick_retries=0,
                         servo_tolerance_mm=1.5, servo_tolerance_deg=0.5, servo_max_iterations=6,
                         vacuum_timeout_s=0.7, release_timeout_s=0.9, blow_off_s=0.2)
-    settings = supervisor_cycle_config(cycle)
+    settings = cycle_settings(cycle)
     assert settings.model_to_pick_mm == pytest.approx(1200.0)
     assert settings.index_speed_mm_s == 400
     assert settings.index_timeout_s == pytest.approx(2 * 1200 / 400 + 5)
@@ -24,7 +24,7 @@ def test_supervisor_settings_follow_the_cell_cycle_section():
 
 def test_a_pick_station_upstream_of_the_model_station_is_a_config_error():
     with pytest.raises(ConfigError, match="pick_station_y_mm .* must lie downstream"):
-        supervisor_cycle_config(CycleConfig(model_station_y_mm=0, pick_station_y_mm=-900))
+        cycle_settings(CycleConfig(model_station_y_mm=0, pick_station_y_mm=-900))
 
 
 def test_boxes_come_from_the_orders_first_then_in_order_and_stay_with_the_item():
@@ -45,7 +45,7 @@ def test_the_simulated_cell_config_has_a_box_for_each_of_the_twelve_cloths():
     config = load_cell_config("config/cell.sim.yaml")
     names = [b.name for b in config.cycle.boxes]
     assert len(names) == len(set(names)) == 12
-    assert supervisor_cycle_config(config.cycle).model_to_pick_mm == pytest.approx(900.0)
+    assert cycle_settings(config.cycle).model_to_pick_mm == pytest.approx(900.0)
 
 
 def test_the_check_before_a_pick_reserves_no_box():

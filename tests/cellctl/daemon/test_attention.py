@@ -9,8 +9,8 @@ from types import SimpleNamespace
 
 import pytest
 
+from cellctl.cell.devices import CellDevices
 from cellctl.daemon.attention import MAX_ITEMS_LISTED, findings_for
-from cellctl.daemon.devices import CellDeviceSet
 from cellctl.daemon.notify import Heartbeat
 from cellctl.daemon.service import SupervisorLoop
 
@@ -76,10 +76,17 @@ def test_an_unanswering_coupler_is_a_finding():
 
 
 def test_the_loop_stops_beating_when_a_thread_of_the_cell_dies():
+    from cellctl.errors import SupervisorError
+
     dead = {"thread": ""}
     heartbeat = Heartbeat()
-    controller = SimpleNamespace(tick=lambda: None)
-    loop = SupervisorLoop(controller, heartbeat, 0.01, alive=lambda: dead["thread"])
+
+    def tick():  # as CellController.supervise: a dead thread fails the tick
+        if dead["thread"]:
+            raise SupervisorError(f"the {dead['thread']} thread of the cell died")
+
+    controller = SimpleNamespace(tick=tick)
+    loop = SupervisorLoop(controller, heartbeat, 0.01)
     loop.start()
     try:
         time.sleep(0.1)
@@ -107,10 +114,10 @@ class _Coupler:
 
 def test_the_safe_state_keeps_a_held_item_held():
     coupler = _Coupler((True, True, False, True))
-    CellDeviceSet(None, coupler, None).outputs_safe()
+    CellDevices(None, coupler).outputs_safe()
     assert coupler.kept == ["valve_1", "valve_2", "valve_4", "compressor"]
     empty = _Coupler((False,) * 4)
-    CellDeviceSet(None, empty, None).outputs_safe()
+    CellDevices(None, empty).outputs_safe()
     assert empty.kept == []
 
 
@@ -131,13 +138,16 @@ class _BusyMotion:
 
 
 def test_commands_and_mode_changes_wait_for_manual_motion_but_stop_and_abort_do_not():
-    from cellctl.daemon.controller import PackMLController
+    from cellctl.cell.controller import CellController
+    from cellctl.daemon.controller import ApiController
     from cellctl.errors import SupervisorError
     from cellctl.supervisor.packml import PackMLMachine, State, UnitMode
 
     machine = PackMLMachine(initial=State.STOPPED, mode=UnitMode.MAINTENANCE)
     motion = _BusyMotion()
-    controller = PackMLController(machine, motion=motion)
+    cell = CellController(None, None, cycle=False, machine=machine)
+    cell.motion = motion
+    controller = ApiController(cell)
     try:
         with pytest.raises(SupervisorError, match="refused while manual motion runs \\(homing\\)"):
             controller.command("reset")
@@ -148,6 +158,7 @@ def test_commands_and_mode_changes_wait_for_manual_motion_but_stop_and_abort_do_
         assert motion.aborted == 1  # Aborting cancels the manual motion
     finally:
         controller.close()
+        cell.close()
 
 
 @pytest.mark.parametrize("state, first_words", [("Aborted", "Ship the full boxes"), ("Execute", "`cellctl stop`")])

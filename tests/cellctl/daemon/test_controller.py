@@ -1,18 +1,27 @@
-"""The Controller adapter on the PackML machine: serials, completion, E-stop
-from every state, manual-motion rules, the controlled stop."""
+"""The control API's adapter on the cell (a dry-run cell, and one on recording
+devices): serials, completion, E-stop from every state, manual-motion rules,
+the controlled stop, the acting states' actions."""
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import pytest
 
-from cellctl.daemon.controller import Controller, PackMLController
+from cellctl.cell.controller import CellController
+from cellctl.daemon.controller import ApiController, Controller
 from cellctl.errors import SupervisorError
 from cellctl.supervisor.packml import STATE_COMPLETE, TRANSITIONS, Command, PackMLMachine, State
 
 
-def settle(controller: PackMLController, ticks: int = 5) -> None:
+def PackMLController(machine: PackMLMachine | None = None, *, devices=None) -> ApiController:
+    """The adapter on a cell that is not started (its acting states run in :func:`settle`)."""
+    return ApiController(CellController(None, devices, cycle=False, machine=machine))
+
+
+def settle(controller: ApiController, ticks: int = 5) -> None:
     for _ in range(ticks):
-        controller.tick()
+        controller.cell.tick()
 
 
 def test_it_is_a_controller():
@@ -87,79 +96,83 @@ def test_manual_motion_and_forcing_only_outside_production():
 
 def test_controlled_stop_from_execute_stops_and_clears_outputs():
     controller = PackMLController(PackMLMachine(initial=State.EXECUTE))
-    controller._outputs["valve_1"] = True
+    controller.cell._output_table["valve_1"] = True
     assert controller.controlled_stop(timeout_s=2) == "Stopped"
     assert not any(controller.io()["outputs"].values())
 
 
-class RecordingDevices:
-    """Stands in for the lead's device set; records what the controller asks."""
+class Recorder:
+    """Stands in for one driver; records the calls the cell makes."""
 
-    names = ["conveyor", "io", "servo"]
+    def __init__(self, name: str, calls: list[str], **replies) -> None:
+        self._name, self._calls, self._replies = name, calls, replies
 
-    def __init__(self) -> None:
-        self.calls: list[str] = []
-
-    def set_output(self, name: str, on: bool) -> None:
-        self.calls.append(f"set_output {name}={int(on)}")
-
-    def read_io(self) -> dict:
-        return {"outputs": {}, "inputs": {}}
-
-    def quick_stop(self) -> None:
-        self.calls.append("quick_stop")
-
-    def stop_conveyor(self) -> None:
-        self.calls.append("stop_conveyor")
-
-    def outputs_safe(self) -> None:
-        self.calls.append("outputs_safe")
-
-    def close(self) -> None:
-        self.calls.append("close")
+    def __getattr__(self, method: str):
+        def call(*args, **kwargs):
+            shown = ",".join([repr(a) for a in args] + [f"{k}={v!r}" for k, v in kwargs.items()])
+            self._calls.append(f"{self._name}.{method}({shown})")
+            return self._replies.get(method)
+        return call
 
 
-def test_with_devices_abort_keeps_the_valves_and_stop_makes_outputs_safe():
-    devices = RecordingDevices()
-    controller = PackMLController(PackMLMachine(initial=State.EXECUTE), devices=devices)
+def recording_devices(calls: list[str]):
+    """CellDevices on recording drivers (conveyor, coupler, servo); no item in the pads."""
+    from cellctl.cell.devices import CellDevices
+
+    inputs = SimpleNamespace(vacuum=(False,) * 4, estop_healthy=True, door_closed=True, air_pressure_ok=True,
+                             reset_button=False, signals={})
+    return CellDevices(conveyor=Recorder("conveyor", calls, faults=[]),
+                       io=Recorder("io", calls, read_inputs=inputs, read_outputs={}),
+                       servo=Recorder("servo", calls, states={}))
+
+
+def test_with_devices_the_acting_states_act_and_abort_keeps_the_valves():
+    calls: list[str] = []
+    controller = PackMLController(PackMLMachine(initial=State.EXECUTE), devices=recording_devices(calls))
     controller.command("abort")
     settle(controller)
-    assert devices.calls == ["quick_stop", "stop_conveyor"]  # a held item is not dropped
-    devices.calls.clear()
+    # Aborting: quick stop, belt stopped and confirmed; the valves untouched (a held item is not dropped).
+    assert calls == ["servo.quick_stop()", "conveyor.stop()", "conveyor.wait_stopped(5.0)"]
+    calls.clear()
     controller.command("clear")
     settle(controller)
     controller.command("reset")
     settle(controller)
+    assert calls == ["io.set_output('compressor',True)", "conveyor.faults()", "servo.states()",
+                     "servo.enable(timeout_s=5.0)"]
+    calls.clear()
     controller.command("stop")
     settle(controller)
-    assert devices.calls == ["stop_conveyor", "outputs_safe"]
+    # Stopping: the belt stopped and confirmed, then the outputs safe (vacuum read first).
+    assert calls == ["conveyor.stop()", "conveyor.wait_stopped(5.0)", "io.read_inputs()", "io.safe_state(keep=[])"]
     assert controller.status()["devices"] == ["conveyor", "io", "servo"]
-    with pytest.raises(SupervisorError, match="not integrated"):
-        controller.command("mode", mode="manual")
-        controller.jog(joint="S1", step_deg=1.0)
+    controller.command("mode", mode="manual")
     controller.force_output("valve_3", True)
-    assert devices.calls[-1] == "set_output valve_3=1"
+    assert calls[-1] == "io.set_output('valve_3',True)"
+
+
+def test_without_the_servo_link_manual_motion_is_refused_by_name():
+    calls: list[str] = []
+    devices = recording_devices(calls)
+    devices.servo = None
+    controller = PackMLController(devices=devices)
+    controller.command("mode", mode="manual")
+    with pytest.raises(SupervisorError, match="jogging refused: the servo link is not connected"):
+        controller.jog(joint="S1", step_deg=1.0)
+    with pytest.raises(SupervisorError, match="homing refused: the servo link is not connected"):
+        controller.home(None)
 
 
 def test_estop_aborts_even_when_the_quick_stop_fails():
     from cellctl.errors import DriverTimeoutError
 
-    devices = RecordingDevices()
+    devices = recording_devices([])
 
     def broken_quick_stop() -> None:
         raise DriverTimeoutError("no answer within 0.1 s", device="servo")
 
-    devices.quick_stop = broken_quick_stop
+    devices.servo.quick_stop = broken_quick_stop
     controller = PackMLController(PackMLMachine(initial=State.EXECUTE), devices=devices)
     with pytest.raises(DriverTimeoutError):
         controller.estop()
     assert controller.machine.state is State.ABORTING
-
-
-def test_another_owner_completes_the_acting_states():
-    controller = PackMLController(complete_acting_states=False)
-    serial = controller.command("reset")
-    settle(controller)
-    assert controller.machine.state is State.RESETTING  # left to the owner
-    controller.machine.state_complete(State.RESETTING, source="cell")
-    assert controller.wait(serial, 1)["outcome"] == "done"

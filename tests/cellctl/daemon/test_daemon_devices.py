@@ -3,7 +3,7 @@ connects the conveyor and the I/O coupler before READY=1, the interlock loop
 aborts on the plant's E-stop, and SIGTERM leaves the outputs in their safe
 state.  The servo link is left out (``--no-servo``) to keep the test light on
 a shared CI machine; it connects the same way (see the module docstring of
-cellctl.daemon.devices)."""
+cellctl.cell.devices)."""
 
 from __future__ import annotations
 
@@ -82,7 +82,7 @@ def test_the_daemon_drives_the_simulated_cell(sim_cell, tmp_path, socket_folder)
         assert _json(daemon.cli("io", "--force", "compressor=1", "--json"))["outcome"] == "done"
         assert _json(daemon.cli("io", "--json"))["outputs"]["compressor"] is True
         refused = daemon.cli("jog", "joint", "S1", "5")
-        assert refused.returncode == 1 and "not integrated" in refused.stderr
+        assert refused.returncode == 1 and "jogging refused: the servo link is not connected" in refused.stderr
 
         # The plant's E-stop chain opens: the interlock loop aborts the machine.
         _post(urls["faults_url"], {"kind": "estop"})

@@ -16,7 +16,7 @@ import pytest
 from cellctl.errors import DeviceFaultError, DriverTimeoutError, SafetyRangeError, SupervisorError
 from cellctl.ledger import ItemState, Ledger
 from cellctl.supervisor.cycle import (
-    CycleConfig,
+    CycleSettings,
     CycleInterrupted,
     CycleWorker,
     ModelFiles,
@@ -157,7 +157,7 @@ def setup(tmp_path):
         machine = PackMLMachine(initial=State.EXECUTE)
         cell = FakeCell(folder / "ledger.sqlite3", folder, **cell_args)
         cycle = PickCycle(ledger=ledger, machine=machine, belt=cell, io=cell, model_camera=cell, stereo=cell,
-                          vision=cell, arm=cell, config=CycleConfig(arrival_timeout_s=0.05, blow_off_s=0.001))
+                          vision=cell, arm=cell, config=CycleSettings(arrival_timeout_s=0.05, blow_off_s=0.001))
         made.append((ledger, cell))
         return cycle, cell
 
@@ -348,7 +348,7 @@ def test_the_index_brings_the_item_centre_to_the_pick_station(tmp_path, offset_m
     cell.belt_offset_mm = lambda item_id: offset_mm
     cycle = PickCycle(ledger=ledger, machine=PackMLMachine(initial=State.EXECUTE), belt=cell, io=cell,
                       model_camera=cell, stereo=cell, vision=cell, arm=cell,
-                      config=CycleConfig(arrival_timeout_s=0.05, blow_off_s=0.001, centre_items=centre))
+                      config=CycleSettings(arrival_timeout_s=0.05, blow_off_s=0.001, centre_items=centre))
     try:
         assert run_one(cycle) is ItemState.PLACED
         assert cell.indexed_mm == expected_mm

@@ -202,8 +202,12 @@ def test_run_acting_state_aborts_when_the_action_fails():
     assert run_acting_state(machine, {S.STARTING: fail}) is False
     assert machine.state is S.ABORTING
     assert "Starting action failed: drive did not enable" in log[-1].reason
-    # Aborting always reaches Aborted, even if its own action fails.
-    assert run_acting_state(machine, {S.ABORTING: fail}) is True
+    # Aborting is left only when its action succeeded: an unconfirmed stop stays in Aborting,
+    # the failure goes to on_error, and the next pass completes it once the action succeeds.
+    failures = []
+    assert run_acting_state(machine, {S.ABORTING: fail}, on_error=lambda s, e: failures.append((s, str(e)))) is False
+    assert machine.state is S.ABORTING and failures == [(S.ABORTING, "drive did not enable")]
+    assert run_acting_state(machine, {S.ABORTING: lambda: None}) is True
     assert machine.state is S.ABORTED
 
 

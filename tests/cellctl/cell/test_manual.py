@@ -1,4 +1,4 @@
-"""DaemonMotion against the simulated CiA 402 drives on python-can's virtual
+"""LinkMotion against the simulated CiA 402 drives on python-can's virtual
 bus (the motion tests' rig): homing, steps, the soft-limit refusal, the
 continuous jog's deadman, abort during homing, one motion at a time."""
 
@@ -12,7 +12,7 @@ import time
 import numpy as np
 import pytest
 
-from cellctl.daemon.motion import DaemonMotion
+from cellctl.cell.manual import LinkMotion
 from cellctl.errors import SupervisorError
 from cellctl.kinematics.config import ArmConfig
 from tests.cellctl.motion.conftest import (
@@ -81,7 +81,7 @@ def daemon_motion(arm: ArmConfig | None = None, initial_rad=READY_RAD, *, enable
         rig.link.connect()
         if enable:
             rig.link.enable(timeout_s=2.0)
-        motion = DaemonMotion(rig.link, rig.kin, rig.workspace)
+        motion = LinkMotion(rig.link, rig.kin, rig.workspace)
         yield rig, motion
     finally:
         if motion is not None:
@@ -89,7 +89,7 @@ def daemon_motion(arm: ArmConfig | None = None, initial_rad=READY_RAD, *, enable
         close_motion_rig(rig)
 
 
-def _home_all(motion: DaemonMotion) -> None:
+def _home_all(motion: LinkMotion) -> None:
     done = Done()
     motion.home(None, done)
     assert done.wait() == (True, "")
@@ -251,7 +251,7 @@ def test_the_deadman_counts_real_time_on_a_plant_simulated_faster():
     from types import SimpleNamespace
 
     from cellctl.cell.devices import ScaledClock
-    from cellctl.daemon.motion import _real_time_deadman
+    from cellctl.cell.manual import _real_time_deadman
     from cellctl.kinematics.ik import Pa10Kinematics
 
     kin = Pa10Kinematics(ArmConfig())

@@ -1,7 +1,14 @@
-"""Homing and jogging for the daemon: :class:`DaemonMotion`, the
-:class:`~cellctl.daemon.controller.ManualMotion` of a daemon that hosts the
-whole cell, on the motion layer (:class:`~cellctl.motion.homing.HomingSequencer`,
-:class:`~cellctl.motion.jog.Jogger`) and the servo link.
+"""Manual motion (homing and jogging outside Production) as the cell owns it.
+
+* :class:`ManualMotion` -- what the cell needs from a manual-motion layer;
+  ``done(ok, reason)`` is called once when a started motion ends.
+* :class:`LinkMotion` -- on the motion layer
+  (:class:`~cellctl.motion.homing.HomingSequencer`,
+  :class:`~cellctl.motion.jog.Jogger`) and a connected servo link.
+* :class:`DryRunMotion` -- without devices: homing is instantaneous, steps
+  move a joint table.
+
+Rules of :class:`LinkMotion`:
 
 * One manual motion at a time: a second request while one runs is refused
   (SupervisorError naming what runs), except the keep-alives of a continuous
@@ -11,14 +18,15 @@ whole cell, on the motion layer (:class:`~cellctl.motion.homing.HomingSequencer`
   the motion layer (``refused: … beyond its soft limit``, the safe range,
   following errors, drive faults) reaches ``done(False, str(err))``.
 * A continuous jog runs in the link's cycle (the Jogger's velocity tracker);
-  each :meth:`DaemonMotion.jog_joint` call is a keep-alive, and without one
+  each :meth:`LinkMotion.jog_joint` call is a keep-alive, and without one
   within ``jog.keepalive_timeout_s`` (200 ms of real time, also on a plant
-  simulated at K × real time) the arm decelerates by itself (the deadman).  The speed in deg/s is converted to
-  the Jogger's fraction of the joint's jog speed and clamped to it
-  (``motion_detail`` in :meth:`DaemonMotion.status` and a log line say so).
-* :meth:`DaemonMotion.abort` (E-stop, Abort) cancels homing (no further group
+  simulated at K × real time) the arm decelerates by itself (the deadman).
+  The speed in deg/s is converted to a fraction of the joint's jog speed and
+  clamped to it (``motion_detail`` in :meth:`LinkMotion.status` and a log
+  line say so).
+* :meth:`LinkMotion.abort` (E-stop, Abort) cancels homing (no further group
   starts) and quick-stops a running step or jog; it never raises.
-* :meth:`DaemonMotion.jog_stop` ends a continuous jog under control; an
+* :meth:`LinkMotion.jog_stop` ends a continuous jog under control; an
   incremental step (at most 30° / 100 mm at reduced speed) runs to its end.
 
 The drives must be enabled for a step or a jog (Reset enables them, homing
@@ -29,17 +37,17 @@ from __future__ import annotations
 
 import math
 import threading
-from typing import Any, Callable
+from typing import Any, Callable, Protocol
 
 import numpy as np
 
-from cellctl.errors import CellError, MotionError, SupervisorError
+from cellctl.errors import KNOWN_ERRORS, MotionError, SupervisorError
 from cellctl.logs import get_logger
 from cellctl.motion.homing import HomingSequencer
 from cellctl.motion.jog import Jogger
 from cellctl.motion.workspace import Workspace
 
-log = get_logger("daemon.motion")
+log = get_logger("cell.manual")
 
 Done = Callable[[bool, str], None]
 
@@ -51,10 +59,76 @@ STEP_TIMEOUT_S = 30.0
 JOG_STOP_TIMEOUT_S = 3.0
 
 
-class DaemonMotion:
-    """:class:`~cellctl.daemon.controller.ManualMotion` on a servo link.
+class ManualMotion(Protocol):
+    """Homing and jogging, as the cell drives them; ``done(ok, reason)`` once per started motion."""
 
-    ``link``: a connected :class:`drivers.servo.base.ServoLink`; ``kin``: a
+    def home(self, joints: list[str] | None, done: Done) -> None: ...
+    def step_joint(self, joint: str, step_deg: float, done: Done) -> None: ...
+    def jog_joint(self, joint: str, speed_deg_s: float) -> None: ...
+    def step_cartesian(self, axis: str, step: float, frame: str, done: Done) -> None: ...
+    def jog_stop(self) -> None: ...
+    def abort(self) -> None: ...
+    def status(self) -> dict[str, Any]: ...
+    def close(self) -> None: ...
+
+
+class DryRunMotion:
+    """:class:`ManualMotion` without devices: homing is instantaneous, steps move a joint table."""
+
+    def __init__(self, joints: tuple[str, ...]) -> None:
+        self._joints_deg = {name: 0.0 for name in joints}
+        self._homed = {name: False for name in joints}
+        self._jog_speed_deg_s: dict[str, float] = {}
+
+    def home(self, joints: list[str] | None, done: Done) -> None:
+        for name in [self._joint(j) for j in joints] if joints else list(self._homed):
+            self._joints_deg[name] = 0.0
+            self._homed[name] = True
+        done(True, "")
+
+    def step_joint(self, joint: str, step_deg: float, done: Done) -> None:
+        self._joints_deg[self._joint(joint)] += _finite(step_deg, "step_deg")
+        done(True, "")
+
+    def jog_joint(self, joint: str, speed_deg_s: float) -> None:
+        self._jog_speed_deg_s[self._joint(joint)] = _finite(speed_deg_s, "speed_deg_s")
+
+    def step_cartesian(self, axis: str, step: float, frame: str, done: Done) -> None:
+        _check_cartesian(axis, frame)
+        _finite(step, "step")
+        done(True, "")
+
+    def jog_stop(self) -> None:
+        self._jog_speed_deg_s.clear()
+
+    def abort(self) -> None:
+        self._jog_speed_deg_s.clear()
+
+    def status(self) -> dict[str, Any]:
+        return {"homed": dict(self._homed), "joints_deg": dict(self._joints_deg),
+                "motion": "jogging" if self._jog_speed_deg_s else "idle", "motion_detail": "",
+                "motion_error": "", "homing_error": ""}
+
+    def close(self) -> None:
+        self._jog_speed_deg_s.clear()
+
+    def _joint(self, name: str) -> str:
+        if name not in self._homed:
+            raise SupervisorError(f"unknown joint {name!r}; joints are {', '.join(self._homed)}")
+        return name
+
+
+def _check_cartesian(axis: str, frame: str) -> None:
+    if axis not in CARTESIAN_AXES:
+        raise SupervisorError(f"axis {axis!r} is not one of {', '.join(CARTESIAN_AXES)}")
+    if frame not in FRAMES:
+        raise SupervisorError(f"frame {frame!r} is not one of {', '.join(FRAMES)}")
+
+
+class LinkMotion:
+    """:class:`ManualMotion` on a servo link.
+
+    ``link``: a connected :class:`drivers.servo.link.ServoLink`; ``kin``: a
     :class:`~cellctl.kinematics.ik.Pa10Kinematics` (its ``arm`` gives the
     joints, limits, homing order and jog settings); ``workspace``: the safe
     range of 002, by default the arm configuration's own (every Cartesian
@@ -102,10 +176,7 @@ class DaemonMotion:
                                lambda: self.jogger.step_joint(name, math.radians(step), timeout_s=STEP_TIMEOUT_S), done)
 
     def step_cartesian(self, axis: str, step: float, frame: str, done: Done) -> None:
-        if axis not in CARTESIAN_AXES:
-            raise SupervisorError(f"axis {axis!r} is not one of {', '.join(CARTESIAN_AXES)}")
-        if frame not in FRAMES:
-            raise SupervisorError(f"frame {frame!r} is not one of {', '.join(FRAMES)}")
+        _check_cartesian(axis, frame)
         amount = _finite(step, "step")
         translation_mm = np.zeros(3)
         rotation_rad = np.zeros(3)
@@ -196,7 +267,7 @@ class DaemonMotion:
         homed = {name: bool(states[name].homed) if name in states else False for name in self.arm.joint_names}
         try:
             positions = self.link.positions_rad()
-        except CellError:
+        except KNOWN_ERRORS:
             pass  # a drive is silent: keep the last reading (the attention list names the drive)
         else:
             self._joints_deg = {name: round(math.degrees(float(q)), 4)
@@ -212,7 +283,7 @@ class DaemonMotion:
         if jogging:
             try:
                 self.jog_stop()
-            except CellError as err:
+            except KNOWN_ERRORS as err:
                 log.error("jog stop at close failed", error=str(err))
                 self.abort()
         if self._worker_alive():
@@ -240,7 +311,7 @@ class DaemonMotion:
             body()
             if self._aborted.is_set():
                 ok, reason = False, f"{what} stopped by an abort before its end"
-        except (CellError, ValueError) as err:
+        except (*KNOWN_ERRORS, ValueError) as err:
             ok, reason = False, str(err)
         except Exception as err:  # done() must come, whatever broke
             log.error("manual motion crashed", motion=what, error=repr(err))
