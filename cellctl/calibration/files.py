@@ -82,40 +82,74 @@ def _resolve(name: str, base: Path) -> Path:
     return base / path
 
 
-def read_pairs(path: str | Path, *, with_flange: bool) -> list[PairEntry]:
-    """The lines of PAIRS.jsonl: ``{"left", "right"}`` and, for hand–eye,
-    ``"T_base_flange"``; the first malformed line is an InputError naming it."""
-    path = Path(path)
-    check_size(path, MAX_PAIRS_FILE_BYTES, "pairs file", InputError)
+def _json_lines(path: Path, what: str):
+    """(label, where, object) for each non-empty line of a bounded JSONL file;
+    InputError at the first line that is not a JSON object, or when none is."""
+    check_size(path, MAX_PAIRS_FILE_BYTES, what, InputError)
     try:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as err:
-        raise InputError(f"pairs file {path}: cannot read ({err})") from err
-    entries: list[PairEntry] = []
+        raise InputError(f"{what} {path}: cannot read ({err})") from err
+    count = 0
     for number, line in enumerate(text.splitlines(), start=1):
         if not line.strip():
             continue
-        where = f"pairs file {path} line {number}"
-        if len(entries) >= MAX_PAIRS:
-            raise InputError(f"{where}: more than {MAX_PAIRS} pairs")
+        where = f"{what} {path} line {number}"
+        if count >= MAX_PAIRS:
+            raise InputError(f"{where}: more than {MAX_PAIRS} lines")
         try:
             entry = json.loads(line)
         except (json.JSONDecodeError, RecursionError) as err:
             raise InputError(f"{where}: not valid JSON ({getattr(err, 'msg', type(err).__name__)})") from err
         if not isinstance(entry, dict):
             raise InputError(f"{where}: expected a JSON object")
-        missing = [key for key in ("left", "right") if not isinstance(entry.get(key), str) or not entry[key]]
-        if missing:
-            raise InputError(f"{where}: missing or non-string key(s) {', '.join(missing)}")
+        count += 1
+        yield f"line {number}", where, entry
+    if count == 0:
+        raise InputError(f"{what} {path}: no lines in it")
+
+
+def _image_paths(entry: dict, keys: tuple[str, ...], where: str, base: Path) -> list[Path]:
+    missing = [key for key in keys if not isinstance(entry.get(key), str) or not entry[key]]
+    if missing:
+        raise InputError(f"{where}: missing or non-string key(s) {', '.join(missing)}")
+    return [_resolve(entry[key], base) for key in keys]
+
+
+def read_pairs(path: str | Path, *, with_flange: bool) -> list[PairEntry]:
+    """The lines of PAIRS.jsonl: ``{"left", "right"}`` and, for hand–eye,
+    ``"T_base_flange"``; the first malformed line is an InputError naming it."""
+    path = Path(path)
+    entries: list[PairEntry] = []
+    for label, where, entry in _json_lines(path, "pairs file"):
+        left, right = _image_paths(entry, ("left", "right"), where, path.parent)
         T = None
         if with_flange:
             if "T_base_flange" not in entry:
                 raise InputError(f"{where}: missing key T_base_flange")
             T = rigid_matrix(entry["T_base_flange"], f"{where}: T_base_flange")
-        entries.append(PairEntry(f"line {number}", _resolve(entry["left"], path.parent),
-                                 _resolve(entry["right"], path.parent), T))
-    if not entries:
-        raise InputError(f"pairs file {path}: no pairs in it")
+        entries.append(PairEntry(label, left, right, T))
+    return entries
+
+
+@dataclass(frozen=True)
+class ImageEntry:
+    label: str
+    image: Path
+    on_belt: bool
+
+
+def read_model_images(path: str | Path) -> list[ImageEntry]:
+    """The lines of IMAGES.jsonl for the model camera: ``{"image": path, "on_belt": bool}``
+    (``on_belt`` optional, false: the board held anywhere in view)."""
+    path = Path(path)
+    entries: list[ImageEntry] = []
+    for label, where, entry in _json_lines(path, "images file"):
+        (image,) = _image_paths(entry, ("image",), where, path.parent)
+        on_belt = entry.get("on_belt", False)
+        if not isinstance(on_belt, bool):
+            raise InputError(f"{where}: on_belt must be true or false")
+        entries.append(ImageEntry(label, image, on_belt))
     return entries
 
 

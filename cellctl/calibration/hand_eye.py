@@ -98,11 +98,12 @@ def calibrate_hand_eye(pairs: list[PairDetections], cams: CamerasConfig, T_flang
         right = Observations.stack([pairs[i].right for i in kept])
         solution = refine_hand_eye(left, right, intr_left, intr_right, T_R_L,
                                    np.asarray(T_base_hand)[kept], *start)
-        return (solution, left.view_rms(solution.residuals_left, len(kept)),
-                right.view_rms(solution.residuals_right, len(kept)))
+        return solution, {"left": left.view_rms(solution.residuals_left, len(kept)),
+                          "right": right.view_rms(solution.residuals_right, len(kept))}
 
-    kept, solution, left_rms, right_rms = refine_without_outliers("hand-eye", pairs, MIN_HAND_EYE_PAIRS, total,
+    kept, solution, rms = refine_without_outliers("hand-eye", pairs, MIN_HAND_EYE_PAIRS, total,
                                                                   dropped, refine)
+    left_rms, right_rms = rms["left"], rms["right"]
     used = [pairs[i] for i in kept]
     T_base_hand = [T_base_hand[i] for i in kept]
     T_L_board = [T_L_board[i] for i in kept]

@@ -89,11 +89,12 @@ def calibrate_stereo(pairs: list[PairDetections], cams: CamerasConfig, dropped: 
         left = Observations.stack([pairs[i].left for i in kept])
         right = Observations.stack([pairs[i].right for i in kept])
         solution = refine_stereo(left, right, *start)
-        return (solution, left.view_rms(solution.residuals_left, len(kept)),
-                right.view_rms(solution.residuals_right, len(kept)))
+        return solution, {"left": left.view_rms(solution.residuals_left, len(kept)),
+                          "right": right.view_rms(solution.residuals_right, len(kept))}
 
-    kept, solution, left_rms, right_rms = refine_without_outliers("stereo", pairs, MIN_STEREO_PAIRS, total,
+    kept, solution, rms = refine_without_outliers("stereo", pairs, MIN_STEREO_PAIRS, total,
                                                                   dropped, refine)
+    left_rms, right_rms = rms["left"], rms["right"]
     used = [pairs[i] for i in kept]
     per_view_rig = [per_view_rig[i] for i in kept]
     rot_spread, trans_spread = _relative_pose_spread(solution.T_R_L, per_view_rig)

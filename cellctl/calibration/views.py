@@ -83,14 +83,17 @@ class ReprojectionRMS:
         return self._rms(self.solution.residuals_left, self.solution.residuals_right)
 
 
-def outliers(left_rms: np.ndarray, right_rms: np.ndarray) -> list[tuple[int, str]]:
-    """Indices of outlier views with the reason, by the rule of this module."""
-    worst = np.maximum(left_rms, right_rms)
+def outliers(rms: dict[str, np.ndarray]) -> list[tuple[int, str]]:
+    """Indices of outlier views with the reason, by the rule of this module;
+    ``rms`` holds each image's RMS per view, by camera name."""
+    names = list(rms)
+    stacked = np.array([rms[name] for name in names])
+    worst = stacked.max(axis=0)
     median = float(np.median(worst))
     limit = max(OUTLIER_FACTOR * median, OUTLIER_FLOOR_PX)
     found = []
     for i in np.flatnonzero(worst > limit):
-        side = "left" if left_rms[i] >= right_rms[i] else "right"
+        side = names[int(np.argmax(stacked[:, i]))]
         found.append((int(i), f"outlier: reprojection RMS {worst[i]:.2f} px in the {side} image "
                                f"(limit {limit:.2f} px, {OUTLIER_FACTOR:g} x the median {median:.2f} px)"))
     return found
@@ -100,15 +103,15 @@ def refine_without_outliers(command: str, pairs: list, minimum: int, total: int,
     """Solve, drop the outlier views, solve again (at most MAX_OUTLIER_ROUNDS times).
 
     ``refine(kept, previous)`` solves over ``pairs[i] for i in kept`` and
-    returns (solution, left_rms, right_rms) per kept view; ``previous`` is None
+    returns (solution, {camera name: RMS per kept view}); ``previous`` is None
     the first time, then (the last solution, the positions in it of the views
-    still kept), for the next start.  Returns (kept, solution, left_rms, right_rms).
+    still kept), for the next start.  Returns (kept, solution, RMS by camera).
     """
     kept = list(range(len(pairs)))
     previous = None
     for round_ in range(MAX_OUTLIER_ROUNDS + 1):
-        solution, left_rms, right_rms = refine(kept, previous)
-        bad = outliers(left_rms, right_rms) if round_ < MAX_OUTLIER_ROUNDS else []
+        solution, rms = refine(kept, previous)
+        bad = outliers(rms) if round_ < MAX_OUTLIER_ROUNDS else []
         if not bad:
             break
         for position, reason in bad:
@@ -118,7 +121,7 @@ def refine_without_outliers(command: str, pairs: list, minimum: int, total: int,
         kept = [kept[j] for j in positions]
         previous = (solution, positions)
         require_pairs(command, len(kept), minimum, total, dropped)
-    return kept, solution, left_rms, right_rms
+    return kept, solution, rms
 
 
 def require_pairs(command: str, usable: int, minimum: int, total: int, dropped: DropLog) -> None:
@@ -129,26 +132,30 @@ def require_pairs(command: str, usable: int, minimum: int, total: int, dropped: 
     raise InputError(f"calibrate {command}: {usable} usable pair(s) of {total}, at least {minimum} needed{why}")
 
 
+def read_view(path, what: str, camera):
+    """One image, size-checked before it is read and against ``camera.image_size`` after."""
+    from cellctl.calibration.files import MAX_IMAGE_FILE_BYTES, check_size
+    from cellctl.vision.io import read_image
+
+    check_size(path, MAX_IMAGE_FILE_BYTES, what, InputError)
+    image = read_image(path, what)
+    height, width = image.shape[:2]
+    if [width, height] != list(camera.image_size):
+        raise InputError(f"{what} {path} is {width} x {height} pixels, "
+                         f"cameras file says {camera.image_size[0]} x {camera.image_size[1]}")
+    return image
+
+
 def detect_pairs(entries, detector, cams, dropped: DropLog) -> list[PairDetections]:
     """Read each pair's two images (one pair in memory at a time), check their
     size against ``cams`` and find the board; a pair where it is not found in
     both images goes to ``dropped``.  A missing or unreadable image, or one of
     the wrong size, is an InputError (bad input, not a bad view)."""
-    from cellctl.calibration.files import MAX_IMAGE_FILE_BYTES, check_size
-    from cellctl.vision.io import read_image
-
     found: list[PairDetections] = []
     for entry in entries:
         detections = []
         for side, path, camera in (("left", entry.left, cams.left), ("right", entry.right, cams.right)):
-            what = f"{entry.label}: {side} image"
-            check_size(path, MAX_IMAGE_FILE_BYTES, what, InputError)
-            image = read_image(path, what)
-            height, width = image.shape[:2]
-            if [width, height] != list(camera.image_size):
-                raise InputError(f"{entry.label}: {side} image {path} is {width} x {height} pixels, "
-                                 f"cameras file says {camera.image_size[0]} x {camera.image_size[1]}")
-            detection, reason = detector.detect(image)
+            detection, reason = detector.detect(read_view(path, f"{entry.label}: {side} image", camera))
             detections.append((side, detection, reason))
         missing = [f"{reason} in the {side} image" for side, detection, reason in detections if detection is None]
         if missing:

@@ -17,6 +17,7 @@ from typing import Optional
 import typer
 
 from cellctl.cli.common import console, emit_json, err_console
+from cellctl.errors import InputError
 
 calibrate_app = typer.Typer(help="Calibrate the hand cameras from images of a ChArUco board.",
                             no_args_is_help=True)
@@ -43,14 +44,15 @@ def _say(out, text: str) -> None:
     out.print(text, markup=False, soft_wrap=True)
 
 
-def _views_table(out, title: str, labels: list[str], left_rms, right_rms, dropped) -> None:
+def _views_table(out, title: str, labels: list[str], columns: dict[str, list], dropped) -> None:
+    """One row per view: its reprojection RMS in each camera's image; then the dropped views."""
     from rich.table import Table
 
     table = Table(title=title)
-    for column in ("pair", "left RMS px", "right RMS px"):
+    for column in ("view", *(f"{name} RMS px" for name in columns)):
         table.add_column(column, justify="right")
-    for label, l_rms, r_rms in zip(labels, left_rms, right_rms):
-        table.add_row(label, f"{l_rms:.3f}", f"{r_rms:.3f}")
+    for row, label in enumerate(labels):
+        table.add_row(label, *(f"{values[row]:.3f}" for values in columns.values()))
     out.print(table)
     for item in dropped.items:
         _say(out, f"dropped {item.label}: {item.reason}")
@@ -149,7 +151,7 @@ def stereo(
     write_cameras(out, new, _header("stereo", pairs, len(result.pairs), result.rms_px))
 
     _views_table(out_console, "stereo calibration: reprojection per pair", [p.label for p in result.pairs],
-                 result.left_view_rms, result.right_view_rms, dropped)
+                 {"left": result.left_view_rms, "right": result.right_view_rms}, dropped)
     for name, intr, std in (("left", sol.intrinsics_left, sol.std_left), ("right", sol.intrinsics_right, sol.std_right)):
         _say(out_console, f"{name}: fx {intr[0]:.2f} ± {std[0]:.2f}, fy {intr[1]:.2f} ± {std[1]:.2f}, "
              f"cx {intr[2]:.2f} ± {std[2]:.2f}, cy {intr[3]:.2f} ± {std[3]:.2f} px; "
@@ -207,7 +209,7 @@ def hand_eye(
     write_cameras(out, new, _header("hand-eye", pairs, len(result.pairs), result.rms_px))
 
     _views_table(out_console, "hand-eye calibration: reprojection per pair", [p.label for p in result.pairs],
-                 result.left_view_rms, result.right_view_rms, dropped)
+                 {"left": result.left_view_rms, "right": result.right_view_rms}, dropped)
     t = sol.T_hand_L[:3, 3]
     _say(out_console, f"T_hand_cam left: t = ({t[0]:.2f}, {t[1]:.2f}, {t[2]:.2f}) mm "
          f"± ({', '.join(f'{v:.2f}' for v in sol.std_hand_L[3:])}) mm, rotation ± "
@@ -222,6 +224,79 @@ def hand_eye(
             **_common_json(result, dropped), "T_base_board": _rounded(sol.T_base_board, 9),
             "T_hand_cam_left": new.left.T_hand_cam, "T_hand_cam_right": new.right.T_hand_cam,
             "views": _views_json(result),
+            "coverage": figures, "warnings": warnings, "out": str(out),
+        })
+
+
+@calibrate_app.command("model")
+def model_camera(
+    board: Path = _BOARD,
+    images: Path = typer.Option(..., "--images", help='JSONL, one {"image": path, "on_belt": bool} per line.'),
+    cameras: Path = _CAMERAS,
+    out: Path = _OUT,
+    board_thickness_mm: float = typer.Option(0.0, "--board-thickness-mm",
+                                             help="Thickness of the board lying on the belt (its face is that high)."),
+    json_out: bool = _JSON,
+    coverage: Optional[Path] = _COVERAGE,
+) -> None:
+    """The entry camera's K and dist, and belt_distance_mm from views with the board lying on the belt."""
+    import math
+
+    from cellctl.calibration.board import load_board
+    from cellctl.calibration.detection import BoardDetector
+    from cellctl.calibration.files import load_cameras_bounded, read_model_images, write_cameras
+    from cellctl.calibration.model_camera import MAX_AXIS_TILT_DEG, ModelView, calibrate_model_camera
+    from cellctl.calibration.report import camera_warnings, coverage_picture
+    from cellctl.calibration.views import DropLog, read_view
+    from cellctl.cli.vision import _write_image
+
+    out_console = _report(json_out)
+    if not (math.isfinite(board_thickness_mm) and 0.0 <= board_thickness_mm < 100.0):
+        raise InputError(f"--board-thickness-mm must be in [0, 100), got {board_thickness_mm}")
+    detector = BoardDetector(load_board(board))
+    cams = load_cameras_bounded(cameras)
+    entries = read_model_images(images)
+    dropped, views = DropLog(), []
+    for entry in entries:
+        detection, reason = detector.detect(read_view(entry.image, f"{entry.label}: image", cams.model))
+        if detection is None:
+            dropped.add(entry.label, reason)
+        else:
+            views.append(ModelView(entry.label, detection, entry.on_belt))
+    result = calibrate_model_camera(views, cams, dropped, len(entries), board_thickness_mm)
+    size = tuple(cams.model.image_size)
+    figures, warnings = camera_warnings("model", [v.detection for v in result.views], size,
+                                        list(result.solution.T_cam_board))
+    if result.belt_distance_mm is None:
+        warnings.append("no view with the board on the belt: belt_distance_mm kept from the cameras file; "
+                        "add views with \"on_belt\": true")
+    elif result.axis_tilt_deg > MAX_AXIS_TILT_DEG:
+        warnings.append(f"the model camera's optical axis is {result.axis_tilt_deg:.2f} deg off the belt normal "
+                        f"(the vision contract assumes 0, at most {MAX_AXIS_TILT_DEG:g}): level the camera")
+    new = result.cameras(cams)
+    if coverage is not None:
+        _write_image(coverage, coverage_picture([("model", size, [v.detection for v in result.views])]))
+    write_cameras(out, new, _header("model", images, len(result.views), result.rms_px))
+
+    _views_table(out_console, "model camera calibration: reprojection per view", [v.label for v in result.views],
+                 {"model": result.view_rms}, dropped)
+    intr = result.solution.intrinsics
+    _say(out_console, f"model: fx {intr[0]:.2f}, fy {intr[1]:.2f}, cx {intr[2]:.2f}, cy {intr[3]:.2f} px; "
+         f"dist {', '.join(f'{v:.5f}' for v in intr[4:])}; RMS {result.rms_px:.3f} px")
+    if result.belt_distance_mm is not None:
+        _say(out_console, f"belt_distance_mm {result.belt_distance_mm:.2f} (spread {result.belt_distance_spread_mm:.2f} "
+             f"mm over {sum(v.on_belt for v in result.views)} on-belt views), optical axis "
+             f"{result.axis_tilt_deg:.2f} deg off the belt normal, {result.belt_mm_per_px:.4f} mm/px on the belt")
+    _finish(out_console, warnings, out)
+    if json_out:
+        emit_json({
+            "rms_px": result.rms_px, "views_used": len(result.views), "views_dropped": len(dropped),
+            "dropped": [d.as_dict() for d in dropped.items],
+            "K": new.model.K, "dist": new.model.dist, "belt_distance_mm": new.model.belt_distance_mm,
+            "belt_distance_measured": result.belt_distance_mm is not None,
+            "belt_distance_spread_mm": result.belt_distance_spread_mm, "axis_tilt_deg": result.axis_tilt_deg,
+            "views": [{"view": v.label, "rms_px": float(r), "on_belt": v.on_belt}
+                      for v, r in zip(result.views, result.view_rms)],
             "coverage": figures, "warnings": warnings, "out": str(out),
         })
 

@@ -147,3 +147,45 @@ def scene(tmp_path_factory) -> Scene:
     true_cameras.write_text(yaml.safe_dump(truth.cameras_data(nominal)))
     return Scene(folder, truth, board, NOMINAL, write_stereo_scene(folder, truth, 10),
                  write_hand_eye_scene(folder, truth, 6), true_cameras)
+
+
+@dataclass
+class ModelTruth:
+    K: np.ndarray
+    dist: np.ndarray
+    belt_distance_mm: float
+    axis_tilt_deg: float
+
+
+def write_model_scene(folder: Path, held: int = 9, on_belt: int = 3, board_thickness_mm: float = 3.0,
+                      seed: int = 5) -> tuple[Path, ModelTruth]:
+    """The entry camera: ``held`` views of the board at varied tilts, ``on_belt`` of it lying on the
+    belt (its face ``board_thickness_mm`` above it); the camera is 0.4 deg off level."""
+    nominal = load_cameras(NOMINAL).model
+    K = nominal.K_array.copy()
+    K[0, 0] *= 1.003
+    K[1, 1] *= 1.0025
+    K[:2, 2] += (2.0, -1.5)
+    truth = ModelTruth(K, nominal.dist_array * 1.1, nominal.belt_distance_mm + 4.0, 0.4)
+    camera = RenderCamera(truth.K, truth.dist, nominal.width, nominal.height, np.eye(4), "model")
+    board = board_config().cv_board
+    poses = random_board_poses([camera], board, held, distance_mm=(380.0, 700.0), seed=seed)
+    # The belt plane in the camera frame: its normal tilted 0.4 deg about x.
+    R_belt = _small_motion([truth.axis_tilt_deg, 0.0, 0.0], [0, 0, 0])[:3, :3]
+    rng = np.random.default_rng(seed)
+    half = 0.5 * BOARD["square_mm"] * np.array([BOARD["squares_x"], BOARD["squares_y"], 0.0])
+    for _ in range(on_belt):
+        T = np.eye(4)
+        T[:3, :3] = R_belt @ _small_motion([0, 0, rng.uniform(-40, 40)], [0, 0, 0])[:3, :3]
+        centre = R_belt @ np.array([*rng.uniform([-200, -150], [200, 150]), 0.0])
+        centre += R_belt[:, 2] * (truth.belt_distance_mm - board_thickness_mm)
+        T[:3, 3] = centre - T[:3, :3] @ half
+        poses.append(T)
+    lines = []
+    for i, T in enumerate(poses):
+        name = f"m{i:02d}.png"
+        cv2.imwrite(str(folder / name), render_board(camera, board, T, supersample=2, seed=seed * 100 + i))
+        lines.append(json.dumps({"image": name, "on_belt": i >= held}))
+    path = folder / "model_images.jsonl"
+    path.write_text("\n".join(lines) + "\n")
+    return path, truth

@@ -122,7 +122,7 @@ def test_too_few_after_dropping_says_why(scene, tmp_path, capsys):
 def test_empty_oversized_and_wrong_size_inputs(scene, tmp_path, capsys):
     empty = tmp_path / "empty.jsonl"
     empty.write_text("\n\n")
-    assert "no pairs" in refused(capsys, "stereo", scene, tmp_path, pairs=empty)
+    assert "no lines" in refused(capsys, "stereo", scene, tmp_path, pairs=empty)
     big = tmp_path / "big.jsonl"
     with big.open("wb") as handle:
         handle.truncate(MAX_PAIRS_FILE_BYTES + 1)
