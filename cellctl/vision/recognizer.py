@@ -86,9 +86,10 @@ class RecognizerSettings(BaseModel):
         20.0, ge=0, description="± x, y of a region's search box: half the model's radius plus this"
     )
     retry_outline_px: float = Field(
-        3.0, gt=0, description="a second GA run when the found pose's outline chamfer exceeds this (px) ..."
+        1.2, gt=0, description="one more GA run over the whole box when the best fit's outline chamfer exceeds "
+        "this (px; a right pose fits within ~0.8 px) ..."
     )
-    retry_photometric: float = Field(0.85, le=1, description="... or its NCC is below this")
+    retry_photometric: float = Field(0.85, le=1, description="... or nothing was found and its NCC is below this")
     # Dots per stage: at half size a 150 mm cloth is ~90 working px across,
     # so a few hundred dots already sample every working pixel of it.
     ga_inner: int = Field(100, ge=8)
@@ -307,13 +308,39 @@ class Recognizer:
             for candidate in coarse[1:]:
                 if candidate.score > winner.score + rs.switch_margin:
                     winner = candidate
+            # The winner's own turn by 180°, refined from where the winner ended:
+            # a start that was pruned a few degrees off the right basin, while
+            # its turn converged, must not leave the flip unchallenged (an
+            # oblong, nearly symmetric print and outline).
+            turned = winner.pose + np.array([0.0, 0.0, 0.0, 180.0])
+            flip = refine_many(self.refine_scorer, features, turned[None], rs, start_scales=np.array([winner.scale]),
+                               z_references=np.array([winner.pose[2]]), initial_step=rs.coarse_step,
+                               final_step=rs.coarse_step, max_iterations=rs.coarse_max_iterations,
+                               outline_weight=rs.outline_weight,
+                               start_tilts=None if winner.tilt_deg is None else winner.tilt_deg[None])[0]
+            if flip.score > winner.score + rs.switch_margin:
+                winner = flip
+            coarse.append(flip)
             result = refine(
                 self.final_scorer, features, winner.pose, rs, start_scale=winner.scale,
                 initial_step=rs.coarse_step, outline_weight=rs.final_outline_weight,
                 start_tilt=winner.tilt_deg, stage=1,
             )
-            pose, scale, tilt = result.pose, result.scale, result.tilt_deg
             iterations = result.iterations + sum(r.iterations for r in coarse)
+            outline = float(self.scorer.outline_distance(self._matrix(result.pose, result.scale, result.tilt_deg),
+                                                         features)[0])
+            if outline > rs.restart_outline_px:
+                # The steps shrank before the z/scale valley was crossed (the
+                # outline shows it): once more from there with the coarse steps.
+                again = refine(
+                    self.final_scorer, features, result.pose, rs, start_scale=result.scale,
+                    initial_step=rs.coarse_step, outline_weight=rs.final_outline_weight,
+                    start_tilt=result.tilt_deg, stage=1,
+                )
+                iterations += again.iterations
+                if again.score > result.score:
+                    result = again
+            pose, scale, tilt = result.pose, result.scale, result.tilt_deg
         T = self._matrix(pose, scale, tilt)
         fit = (pose, scale, iterations, ga, float(self.scorer.outline_distance(T, features)[0]),
                float(self.final_scorer.photometric_score(T, features)[0]), tilt)
@@ -377,7 +404,7 @@ class Recognizer:
             if verdict["found"]:
                 break
         fit, verdict, _ = best
-        if rs.enabled and not verdict["found"] and (fit[4] > s.retry_outline_px or fit[5] < s.retry_photometric):
+        if rs.enabled and (fit[4] > s.retry_outline_px or (not verdict["found"] and fit[5] < s.retry_photometric)):
             # The outline or the colours do not fit well: the GA may have ended
             # in a wrong basin (a dark 100 lx scene, now and then; a square
             # cloth turned by 90°), or the item is not there.  One more
@@ -389,7 +416,7 @@ class Recognizer:
             attempts += 1
             iterations += second[2]
             merit = second[5] - rs.final_outline_weight * second[4]
-            if second_verdict["found"] or merit > best[2]:
+            if (second_verdict["found"], merit) > (verdict["found"], best[2]):
                 fit, verdict = second, second_verdict
         pose, scale, _, ga, outline_px, _, tilt = fit
         if tilt is not None:  # θ: Σ_M's x axis projected on Σ_H's xy plane (vision contract)
