@@ -171,10 +171,10 @@ def test_sim_serve_bad_configuration_is_one_line_and_exit_2(tmp_path, config_tex
 
 def test_a_missing_renderer_package_names_the_sim_extra(monkeypatch):
     from cellctl.cli.sim import SERVE_TARGET
-    from cellctl.errors import ConfigError
+    from drivers.errors import DriverConfigError
     from drivers.registry import load_object
 
     monkeypatch.delitem(sys.modules, "sim_backends.serve")
     monkeypatch.setitem(sys.modules, "skimage", None)  # import skimage -> ModuleNotFoundError
-    with pytest.raises(ConfigError, match=r"needs the Python package 'skimage': pip install 'cellctl\[sim\]'"):
+    with pytest.raises(DriverConfigError, match=r"needs the Python package 'skimage': pip install 'cellctl\[sim\]'"):
         load_object(SERVE_TARGET)
