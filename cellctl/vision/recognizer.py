@@ -86,10 +86,12 @@ class RecognizerSettings(BaseModel):
         20.0, ge=0, description="± x, y of a region's search box: half the model's radius plus this"
     )
     retry_outline_px: float = Field(
-        1.2, gt=0, description="one more GA run over the whole box when the best fit's outline chamfer exceeds "
-        "this (px; a right pose fits within ~0.8 px) ..."
+        1.2, gt=0, description="one more GA run over the whole box when the best fit's NCC is below "
+        "retry_photometric and its outline chamfer exceeds this (px; the right pose of a plain or striped print "
+        "fits within ~0.8 px, a flip or a z/scale slip does not) or nothing was found"
     )
-    retry_photometric: float = Field(0.85, le=1, description="... or nothing was found and its NCC is below this")
+    retry_photometric: float = Field(0.85, le=1, description="see retry_outline_px (a chamfer over max_outline_px "
+                                     "always retries)")
     # Dots per stage: at half size a 150 mm cloth is ~90 working px across,
     # so a few hundred dots already sample every working pixel of it.
     ga_inner: int = Field(100, ge=8)
@@ -404,7 +406,9 @@ class Recognizer:
             if verdict["found"]:
                 break
         fit, verdict, _ = best
-        if rs.enabled and (fit[4] > s.retry_outline_px or (not verdict["found"] and fit[5] < s.retry_photometric)):
+        poor_colours = fit[5] < s.retry_photometric
+        if rs.enabled and (fit[4] > s.found.max_outline_px
+                           or (poor_colours and (fit[4] > s.retry_outline_px or not verdict["found"]))):
             # The outline or the colours do not fit well: the GA may have ended
             # in a wrong basin (a dark 100 lx scene, now and then; a square
             # cloth turned by 90°), or the item is not there.  One more
