@@ -29,8 +29,15 @@ Rules of :class:`LinkMotion`:
 * :meth:`LinkMotion.jog_stop` ends a continuous jog under control; an
   incremental step (at most 30° / 100 mm at reduced speed) runs to its end.
 
-The drives must be enabled for a step or a jog (Reset enables them, homing
-enables them itself); the link's refusal names the joints that are not.
+Checked before anything moves (a refusal raises at the request, in degrees
+and mm): the drives enabled (Reset enables them, homing enables them itself;
+after an abort the refusal names ``cellctl reset``), a step's end within the
+joint's limit (the soft limit when homed, the drive's range when not), a
+continuous jog not pushing against a limit or out of the safe volume.  A new
+motion clears the last one's ``motion_error``; ``jog`` in :meth:`LinkMotion.status`
+tells how the last continuous jog ended (``number`` counts jogs, ``ended`` is
+the reason: the deadman, a jog stop, a limit or the safe range).
+An unknown joint name is bad input (:class:`~cellctl.errors.InputError`).
 """
 
 from __future__ import annotations
@@ -41,7 +48,7 @@ from typing import Any, Callable, Protocol
 
 import numpy as np
 
-from cellctl.errors import KNOWN_ERRORS, MotionError, SupervisorError
+from cellctl.errors import KNOWN_ERRORS, InputError, MotionError, SupervisorError
 from cellctl.logs import get_logger
 from cellctl.motion.homing import HomingSequencer
 from cellctl.motion.jog import Jogger
@@ -114,7 +121,7 @@ class DryRunMotion:
 
     def _joint(self, name: str) -> str:
         if name not in self._homed:
-            raise SupervisorError(f"unknown joint {name!r}; joints are {', '.join(self._homed)}")
+            raise InputError(f"unknown joint {name!r}; joints are {', '.join(self._homed)}")
         return name
 
 
@@ -156,6 +163,8 @@ class LinkMotion:
 
     # ------------------------------------------------------------- requests
     def home(self, joints: list[str] | None, done: Done) -> None:
+        self._jog_number = 0  # continuous jogs started
+        self._jog_ended = ""  # how the last one ended
         names = None if joints is None else [self._joint(name) for name in joints]
         what = f"homing {', '.join(names) if names else 'all joints'}"
         with self._lock:
@@ -175,6 +184,8 @@ class LinkMotion:
             self._start_worker("moving", what,
                                lambda: self.jogger.step_joint(name, math.radians(step), timeout_s=STEP_TIMEOUT_S), done)
 
+            self._require_enabled(what)
+            self.jogger.check_step_joint(name, math.radians(step))  # SafetyRangeError, in degrees
     def step_cartesian(self, axis: str, step: float, frame: str, done: Done) -> None:
         _check_cartesian(axis, frame)
         amount = _finite(step, "step")
@@ -192,6 +203,7 @@ class LinkMotion:
             self._start_worker("moving", what, lambda: self.jogger.step_cartesian(
                 translation_mm, rotation_rad, frame=frame, timeout_s=STEP_TIMEOUT_S), done)
 
+            self._require_enabled(what)
     def jog_joint(self, joint: str, speed_deg_s: float) -> None:
         """Start or keep alive a continuous jog of ``joint`` (a new speed applies at once)."""
         name = self._joint(joint)
@@ -217,9 +229,20 @@ class LinkMotion:
                 raise SupervisorError(f"the jog of {name} is stopping ({why}); jog again once the arm is at rest")
             if self._jog_joint is None:
                 self._aborted.clear()
-            self.jogger.jog_joint(name, fraction)
+                self._error = ""
+            try:
+                self.jogger.jog_joint(name, fraction)
+            except KNOWN_ERRORS as err:
+                if _with_recovery(str(err)) == str(err):
+                    raise
+                raise SupervisorError(_with_recovery(str(err))) from err
+            if self._jog_joint is None:
+                self._jog_number += 1
+                self._jog_ended = ""
             self._jog_joint = name
             if detail != self._jog_detail:
+                self._require_enabled(f"jog of {name}")
+                self.jogger.check_jog_joint(name, fraction)  # at a limit, or out of the safe volume
                 (log.warning if "clamped" in detail else log.info)("manual jog", detail=detail)
             self._jog_detail = detail
 
@@ -272,8 +295,26 @@ class LinkMotion:
         else:
             self._joints_deg = {name: round(math.degrees(float(q)), 4)
                                 for name, q in zip(self.arm.joint_names, positions)}
+            jog = {"number": self._jog_number, "joint": self._jog_joint or "",
+                   "ended": self._jog_ended if self._jog_joint is None else "",
+                   "limit": self.jogger.limit_note}
         return {"homed": homed, "joints_deg": dict(self._joints_deg), "motion": kind,
-                "motion_detail": detail, "motion_error": error, "homing_error": homing_error}
+                "motion_detail": detail, "motion_error": error, "homing_error": homing_error,
+                "tool_pose": self._tool_pose(), "drives_enabled": _enabled(states), "jog": jog}
+
+    def _tool_pose(self) -> dict[str, float] | None:
+        """The pad centre in the world frame (mm, roll/pitch/yaw in deg) at the last joint reading."""
+        from cellctl.kinematics.rotations import matrix_to_rpy
+
+        try:
+            q = np.radians([self._joints_deg[name] for name in self.arm.joint_names])
+            T = self.kin.tool_pose(q, "pad_centre")
+        except (KNOWN_ERRORS, ValueError, KeyError):
+            return None
+        rpy = np.degrees(matrix_to_rpy(T[:3, :3]))
+        return {"tool": "pad_centre", "x_mm": round(float(T[0, 3]), 2), "y_mm": round(float(T[1, 3]), 2),
+                "z_mm": round(float(T[2, 3]), 2), "roll_deg": round(float(rpy[0]), 2),
+                "pitch_deg": round(float(rpy[1]), 2), "yaw_deg": round(float(rpy[2]), 2)}
 
     def close(self) -> None:
         """Stop what runs (a jog under control, homing or a step by abort) and join the worker."""
@@ -309,10 +350,11 @@ class LinkMotion:
         ok, reason = True, ""
         try:
             body()
+        self._error = ""  # a new motion: the last one's failure no longer holds
             if self._aborted.is_set():
                 ok, reason = False, f"{what} stopped by an abort before its end"
         except (*KNOWN_ERRORS, ValueError) as err:
-            ok, reason = False, str(err)
+            ok, reason = False, _with_recovery(str(err))
         except Exception as err:  # done() must come, whatever broke
             log.error("manual motion crashed", motion=what, error=repr(err))
             ok, reason = False, f"internal error in {what}: {type(err).__name__}: {err}"
@@ -363,7 +405,8 @@ class LinkMotion:
         try:
             self.jogger.wait(0.01)
         except MotionError as err:
-            self._error = str(err)
+            self._error = _with_recovery(str(err))
+            self._jog_ended = self._error
         else:
             reason = self.jogger.stop_reason
             # The deadman is the normal end of a jog without keep-alives; a safe-range stop is a refusal.
@@ -372,17 +415,28 @@ class LinkMotion:
 
     def _end_jog(self) -> None:
         if self._jog_joint is not None:
-            log.info("manual jog ended", joint=self._jog_joint, reason=self.jogger.stop_reason or "stopped")
+            reason = self._jog_ended or self.jogger.stop_reason or self.jogger.limit_note or "stopped by jog stop"
+            if reason.startswith("no keep-alive"):
+                reason = f"the deadman stopped it: {reason}"
+            self._jog_ended = reason
+            log.info("manual jog ended", joint=self._jog_joint, reason=reason)
         self._jog_joint, self._jog_detail = None, ""
 
     def _joint(self, name: str) -> str:
         if name not in self.arm.joint_names:
-            raise SupervisorError(f"unknown joint {name!r}; joints are {', '.join(self.arm.joint_names)}")
+            raise InputError(f"unknown joint {name!r}; joints are {', '.join(self.arm.joint_names)}")
         return name
 
 
 def _real_time_deadman(kin, link):
     """``kin`` for the Jogger with the deadman in real seconds.
+
+    def _require_enabled(self, what: str) -> None:
+        """Refuse ``what`` when a drive is not enabled (after an abort, a stop or at power-up)."""
+        off = [name for name, state in self.link.states().items() if state.power_state.name != "OPERATION_ENABLED"]
+        if off:
+            raise SupervisorError(f"{what} refused: the drives of {', '.join(off)} are not enabled; "
+                                  + RESET_HINT)
 
     The Jogger times keep-alives on the link's clock, which a simulated plant
     runs at K × real time (``--plant-speed K``); the keep-alives come from an
@@ -403,3 +457,19 @@ def _finite(value: float, what: str) -> float:
     if not math.isfinite(number):
         raise SupervisorError(f"{what} must be a finite number, got {value!r}")
     return number
+# What brings the drives back (Resetting enables them; cellctl.cell.controller).
+RESET_HINT = ("`cellctl reset` enables them (after an abort: `cellctl clear`, then `cellctl reset`; "
+              "`cellctl status` shows the state)")
+
+
+def _with_recovery(reason: str) -> str:
+    """The link's refusal to stream to drives that are off, with the command that enables them."""
+    if "not enabled in CSP mode" in reason and "cellctl reset" not in reason:
+        return f"{reason}; {RESET_HINT}"
+    return reason
+
+
+def _enabled(states: dict[str, Any]) -> bool:
+    return bool(states) and all(s.power_state.name == "OPERATION_ENABLED" for s in states.values())
+
+

@@ -63,7 +63,7 @@ from cellctl.daemon.protocol import (
     reply_ok,
 )
 from cellctl.daemon.socketfile import bind_unix_socket
-from cellctl.errors import CONFIG_ERRORS, KNOWN_ERRORS, MOTION_ERRORS, REFUSAL_ERRORS, DriverError
+from cellctl.errors import CONFIG_ERRORS, INPUT_ERRORS, KNOWN_ERRORS, MOTION_ERRORS, REFUSAL_ERRORS, DriverError
 from cellctl.logs import get_logger
 
 log = get_logger("daemon.server")
@@ -336,6 +336,8 @@ class ControlServer:
                           uid=caller.uid, pid=caller.pid, error=str(err))
         try:
             result = self._execute(request)
+        except INPUT_ERRORS as err:  # a well-formed request naming what the cell has not (a joint): bad input
+            return self._refusal(command, caller, "invalid", str(err))
         except (*REFUSAL_ERRORS, *MOTION_ERRORS, *CONFIG_ERRORS) as err:
             serial = getattr(err, "serial", None)
             return self._refusal(command, caller, "refused", str(err), serial=serial)

@@ -9,7 +9,11 @@ incremental, at reduced speed.
   (200 ms, link clock) the command drops to zero and the arm decelerates
   under control (the deadman) and the stream ends.
 * Soft limits apply to homed joints only (an unhomed joint may be jogged off
-  its hard stop, slowly); Cartesian jogs need every joint homed.  The safe
+  its hard stop, slowly); an unhomed joint is held inside the drive's setpoint
+  range instead (``ServoConfig.joints`` ``min_rad``/``max_rad``: the link
+  refuses a setpoint outside it and would abort the motion half-way).  A step
+  beyond either is refused before anything moves (:meth:`Jogger.check_step_joint`,
+  in degrees).  Cartesian jogs need every joint homed.  The safe
   range is checked ahead of the motion (the point the arm would reach in
   ``LOOKAHEAD_S`` at the commanded speed): a jog toward a keep-out box or out
   of the safe volume stops before it, with the reason in :attr:`Jogger.stop_reason`.
@@ -97,12 +101,20 @@ class _ContinuousJog:
         clamp = arm.jog.manual_tool_speed_max_mm_s * 0.98
         if speed > clamp:
             v = v * (clamp / speed)
-        # Soft limits (homed joints only): slow down to stop at the limit.
-        to_upper = np.maximum(arm.upper_rad - self.q, 0.0)
-        to_lower = np.maximum(self.q - arm.lower_rad, 0.0)
+        # Soft limits (homed joints; the drive's range for unhomed ones): slow down to stop at the limit.
+        lower, upper = self.jogger.limits_rad(self.homed)
+        to_upper = np.maximum(upper - self.q, 0.0)
+        to_lower = np.maximum(self.q - lower, 0.0)
         reach_up = np.sqrt(2 * self.A * 0.5 * to_upper)
         reach_down = np.sqrt(2 * self.A * 0.5 * to_lower)
-        v = np.where(self.homed, np.clip(v, -reach_down, reach_up), v)
+        wanted = v
+        v = np.clip(v, -reach_down, reach_up)
+        held = (np.abs(wanted) > 1e-9) & (np.abs(v) < 1e-6)
+        if np.any(held):
+            j = int(np.argmax(held))
+            self.jogger.limit_note = (f"{arm.joint_names[j]} stopped at its limit "
+                                      f"({math.degrees(float(self.q[j])):.2f} deg, limit "
+                                      f"{math.degrees(float(upper[j] if wanted[j] > 0 else lower[j])):.2f} deg)")
         # Safe range ahead of the motion.
         if np.any(v) and self.jogger.workspace is not None:
             problems = self.jogger.workspace.violations(self.q + v * LOOKAHEAD_S)
@@ -149,8 +161,64 @@ class Jogger:
         self.workspace = workspace
         self.homing = homing
         self.stop_reason = ""
+        #: Set when a continuous jog is held at a joint limit (the arm stands while keep-alives come).
+        self.limit_note = ""
         self._jog: _ContinuousJog | None = None
         self.log = get_logger("jog")
+
+    def limits_rad(self, homed=None) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) per joint: the arm's soft limits for a homed joint, the drive's
+        setpoint range for an unhomed one (without a link configuration: the soft limits)."""
+        homed = self._homed() if homed is None else np.asarray(homed, bool)
+        lower, upper = self.arm.lower_rad.copy(), self.arm.upper_rad.copy()
+        joints = getattr(getattr(self.link, "config", None), "joints", None)
+        if joints:
+            by_name = {j.name: j for j in joints}
+            for i, name in enumerate(self.arm.joint_names):
+                if not homed[i] and name in by_name:
+                    lower[i], upper[i] = by_name[name].min_rad, by_name[name].max_rad
+        return lower, upper
+
+    def check_step_joint(self, joint: str, step_rad: float) -> np.ndarray:
+        """The goal of a step of ``joint`` by ``step_rad``; SafetyRangeError (in degrees) before
+        any motion when it lies beyond the joint's limit (soft limit if homed, the drive's range if not)."""
+        i = self.arm.joint_index(joint)
+        homed = self._homed()
+        q0 = self.link.positions_rad()
+        goal = q0.copy()
+        goal[i] += step_rad
+        lower, upper = self.limits_rad(homed)
+        if not lower[i] <= goal[i] <= upper[i]:
+            which = "its soft limit" if homed[i] else "the drive's range (the joint is not homed)"
+            room = (upper[i] - q0[i]) if step_rad > 0 else (lower[i] - q0[i])
+            raise SafetyRangeError(
+                f"refused: joint {joint} would end at {math.degrees(goal[i]):.2f} deg, beyond {which} "
+                f"[{math.degrees(lower[i]):.0f}, {math.degrees(upper[i]):.0f}] deg; it is at "
+                f"{math.degrees(q0[i]):.2f} deg, at most {math.degrees(room):+.2f} deg that way; nothing moved")
+        return goal
+
+    def check_jog_joint(self, joint: str, direction: float) -> None:
+        """SafetyRangeError before a continuous jog of ``joint`` toward ``direction`` (its sign) when
+        the joint already stands at its limit that way, or (every joint homed) a small move that way
+        leaves the safe range from a posture inside it."""
+        if direction == 0:
+            return
+        i = self.arm.joint_index(joint)
+        homed = self._homed()
+        q = self.link.positions_rad()
+        lower, upper = self.limits_rad(homed)
+        margin = math.radians(0.05)
+        if (direction > 0 and q[i] >= upper[i] - margin) or (direction < 0 and q[i] <= lower[i] + margin):
+            limit = upper[i] if direction > 0 else lower[i]
+            raise SafetyRangeError(f"refused: joint {joint} stands at its limit ({math.degrees(q[i]):.2f} deg, "
+                                   f"limit {math.degrees(limit):.2f} deg); jog the other way")
+        if self.workspace is not None and np.all(homed):
+            ahead = q.copy()
+            ahead[i] += math.copysign(math.radians(1.0), direction)
+            problems = self.workspace.violations(ahead)
+            if problems and not self.workspace.violations(q):
+                raise SafetyRangeError(f"refused: a jog of {joint} {'+' if direction > 0 else '-'} "
+                                       f"{problems[0]}; nothing moved")
 
     def _homed(self) -> np.ndarray:
         states = self.link.states()
@@ -166,6 +234,7 @@ class Jogger:
         if self._jog is not None and self.link.stream_running:
             return self._jog
         self.stop_reason = ""
+        self.limit_note = ""
         jog = _ContinuousJog(self, self.link.positions_rad(), self._homed())
         self.link.start_stream(jog)
         self._jog = jog
@@ -240,14 +309,8 @@ class Jogger:
     def step_joint(self, joint: str, step_rad: float, timeout_s: float = 30.0):
         """Move one joint by ``step_rad``; refused beyond its soft limit (when homed)."""
         self._refuse_while_homing()
-        i = self.arm.joint_index(joint)
         q0 = self.link.positions_rad()
-        goal = q0.copy()
-        goal[i] += step_rad
-        if self._homed()[i] and not self.arm.lower_rad[i] <= goal[i] <= self.arm.upper_rad[i]:
-            raise SafetyRangeError(f"refused: joint {joint} would end at {math.degrees(goal[i]):.2f} deg, beyond its "
-                                   f"soft limit [{math.degrees(self.arm.lower_rad[i]):.0f}, "
-                                   f"{math.degrees(self.arm.upper_rad[i]):.0f}] deg")
+        goal = self.check_step_joint(joint, step_rad)
         homed = self._homed()
         move = self._manual_speed(lambda f: plan_joint_move(self.arm, q0, goal, speed_fraction=f,
                                                             position_limits=False))

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from cellctl.cell.manual import LinkMotion
-from cellctl.errors import SupervisorError
+from cellctl.errors import InputError, SafetyRangeError, SupervisorError
 from cellctl.kinematics.config import ArmConfig
 from tests.cellctl.motion.conftest import (
     QUICK_TIMING,
@@ -120,21 +120,54 @@ def test_step_joint_moves_the_joint_by_the_step():
         assert motion.status()["joints_deg"]["S1"] - reported_before == pytest.approx(5.0, abs=0.1)
 
 
-def test_a_step_beyond_the_soft_limit_is_refused_through_done():
+def test_a_step_beyond_the_soft_limit_is_refused_at_the_request_in_degrees():
     with daemon_motion(SOFT_W1, np.radians([160, 30, 0, 70, 0, 159, 0])) as (rig, motion):
         _home_all(motion)
         before = rig.true_positions()
         done = Done()
-        motion.step_joint("W1", 2.0, done)
-        ok, reason = done.wait()
-        assert not ok
-        assert reason.startswith("refused: joint W1 would end at 161.00 deg, beyond its soft limit")
-        assert motion.status()["motion_error"] == reason and motion.status()["homing_error"] == ""
+        with pytest.raises(SafetyRangeError) as refused:
+            motion.step_joint("W1", 2.0, done)
+        assert str(refused.value).startswith("refused: joint W1 would end at 161.00 deg, beyond its soft limit "
+                                             "[-160, 160] deg; it is at 159.00 deg, at most +1.00 deg")
+        assert not done.calls and motion.status()["motion"] == "idle"
         assert np.allclose(rig.true_positions(), before, atol=1e-6)
-        # The next motion that succeeds clears the error.
         done = Done()
         motion.step_joint("W1", -2.0, done)
         assert done.wait() == (True, "") and motion.status()["motion_error"] == ""
+
+
+def test_a_step_of_an_unhomed_joint_past_the_drives_range_is_refused_before_it_moves():
+    # W1 at 147 deg, not homed, +20 deg: the drive's setpoint range (+-165 deg) would abort it half-way.
+    with daemon_motion(None, np.radians([160, 30, 0, 70, 0, 147, 0])) as (rig, motion):
+        assert not motion.status()["homed"]["W1"]
+        before = rig.true_positions()
+        with pytest.raises(SafetyRangeError) as refused:
+            motion.step_joint("W1", 20.0, Done())
+        message = str(refused.value)
+        assert "W1 would end at 167.00 deg, beyond the drive's range (the joint is not homed) [-165, 165] deg" in message
+        assert "rad" not in message and "at most +18.00 deg" in message
+        assert np.allclose(rig.true_positions(), before, atol=1e-6)
+
+
+def test_a_motion_failure_is_cleared_by_the_next_motion_and_a_stopped_drive_names_reset():
+    with daemon_motion() as (rig, motion):
+        _home_all(motion)
+        rig.link.disable(timeout_s=2.0)  # as after an abort: the drives are off
+        for request in (lambda: motion.step_joint("S1", 1.0, Done()), lambda: motion.jog_joint("S1", 1.0),
+                        lambda: motion.step_cartesian("z", 5.0, "world", Done())):
+            with pytest.raises(SupervisorError, match=r"not enabled; `cellctl reset` enables them"):
+                request()
+        assert motion.status()["drives_enabled"] is False
+        rig.link.enable(timeout_s=2.0)
+        done = Done()
+        motion.step_joint("S1", 1.0, done)
+        assert done.wait() == (True, "") and motion.status()["motion_error"] == ""
+
+
+def test_an_unknown_joint_is_bad_input():
+    with daemon_motion() as (rig, motion):
+        with pytest.raises(InputError, match="unknown joint 'J9'; joints are S1, S2"):
+            motion.step_joint("J9", 1.0, Done())
 
 
 def test_cartesian_step_needs_every_joint_homed_then_moves_the_pad():

@@ -10,7 +10,7 @@ import pytest
 
 from cellctl.cell.controller import CellController
 from cellctl.daemon.controller import ApiController, Controller
-from cellctl.errors import SupervisorError
+from cellctl.errors import InputError, SupervisorError
 from cellctl.supervisor.packml import STATE_COMPLETE, TRANSITIONS, Command, PackMLMachine, State
 
 
@@ -88,7 +88,7 @@ def test_manual_motion_and_forcing_only_outside_production():
     status = controller.status()
     assert status["joints_deg"]["S1"] == -2.5 and status["homed"]["W2"] and not status["homed"]["S1"]
     assert controller.io()["outputs"]["valve_2"] is True
-    with pytest.raises(SupervisorError, match="unknown joint 'J9'"):
+    with pytest.raises(InputError, match="unknown joint 'J9'"):
         controller.jog(joint="J9", step_deg=1.0)
     with pytest.raises(SupervisorError, match="unknown output 'laser'"):
         controller.force_output("laser", True)
