@@ -314,15 +314,20 @@ class Recognizer:
             # a start that was pruned a few degrees off the right basin, while
             # its turn converged, must not leave the flip unchallenged (an
             # oblong, nearly symmetric print and outline).
-            turned = winner.pose + np.array([0.0, 0.0, 0.0, 180.0])
-            flip = refine_many(self.refine_scorer, features, turned[None], rs, start_scales=np.array([winner.scale]),
-                               z_references=np.array([winner.pose[2]]), initial_step=rs.coarse_step,
+            # Both from where the winner ended, with the same steps, so that neither is further along.
+            both = np.vstack([winner.pose, winner.pose + np.array([0.0, 0.0, 0.0, 180.0])])
+            pair = refine_many(self.refine_scorer, features, both, rs, start_scales=np.full(2, winner.scale),
+                               z_references=np.full(2, winner.pose[2]), initial_step=rs.coarse_step,
                                final_step=rs.coarse_step, max_iterations=rs.coarse_max_iterations,
                                outline_weight=rs.outline_weight,
-                               start_tilts=None if winner.tilt_deg is None else winner.tilt_deg[None])[0]
-            if flip.score > winner.score + rs.switch_margin:
-                winner = flip
-            coarse.append(flip)
+                               start_tilts=None if winner.tilt_deg is None else np.tile(winner.tilt_deg, (2, 1)))
+            # Judged mostly by the outline: on a plain or striped print the NCC
+            # of a flip can come out higher, its chamfer does not.
+            T_pair = np.vstack([self._matrix(c.pose, c.scale, c.tilt_deg) for c in pair])
+            merit = (self.final_scorer.photometric_score(T_pair, features)
+                     - rs.flip_outline_weight * self.scorer.outline_distance(T_pair, features))
+            winner = pair[1] if merit[1] > merit[0] + rs.switch_margin else pair[0]
+            coarse += pair
             result = refine(
                 self.final_scorer, features, winner.pose, rs, start_scale=winner.scale,
                 initial_step=rs.coarse_step, outline_weight=rs.final_outline_weight,

@@ -46,6 +46,9 @@ class RefineSettings(BaseModel):
     coarse_max_iterations: int = Field(12, ge=1)
     prune_margin: float = Field(0.08, ge=0, description="coarse starts this far behind the best are dropped")
     scale_limits: tuple[float, float] = Field((0.9, 1.1), description="allowed model scale s (thickness ±5 % and more)")
+    flip_outline_weight: float = Field(
+        1.0, ge=0, description="per px of chamfer, against the NCC, when the winner is compared with its turn by 180°"
+    )
     restart_outline_px: float = Field(
         1.0, gt=0, description="the final refinement starts once more when its outline chamfer exceeds this (px)"
     )

@@ -110,8 +110,9 @@ class Item:
         """The same cloth after a smooth in-plane warp (it slid and creased in
         its bag between the model photo and the pick): print, outline and
         glint normals displaced by a random field of about ``wavelength_mm``
-        whose largest displacement is ``amplitude_mm``, zero at the centre
-        (so Σ_M's origin, near the centre, stays put)."""
+        whose largest displacement is ``amplitude_mm``, with no rigid part:
+        over the cloth its mean shift and mean turn are zero, so the pose of
+        the cloth as a whole (Σ_M) is the undeformed one."""
         if not 0.0 <= amplitude_mm <= 50.0:
             raise ValueError(f"amplitude_mm must be in [0, 50], got {amplitude_mm}")
         h_px, w_px = self.texture.shape[:2]
@@ -119,10 +120,15 @@ class Item:
         sigma = wavelength_mm / 4.0 * PX_PER_MM
         field_px = [cv2.GaussianBlur(rng.standard_normal((h_px, w_px)).astype(np.float32), (0, 0), sigma)
                     for _ in range(2)]
-        field_px = [f - f[h_px // 2, w_px // 2] for f in field_px]
-        peak = max(float(np.hypot(*field_px).max()), 1e-9)
-        du, dv = (f * np.float32(amplitude_mm * PX_PER_MM / peak) for f in field_px)
+        inside = self.texture[..., 3] > 0.5
         cols, rows = np.meshgrid(np.arange(w_px, dtype=np.float32), np.arange(h_px, dtype=np.float32))
+        x, y = cols - (w_px - 1) / 2.0, rows - (h_px - 1) / 2.0
+        fx, fy = (f - float(f[inside].mean()) for f in field_px)
+        # The mean turn (least squares, small angles): ω = Σ (x dy − y dx) / Σ (x² + y²).
+        omega = float((x * fy - y * fx)[inside].sum() / max(float((x * x + y * y)[inside].sum()), 1e-9))
+        field_px = [fx + omega * y, fy - omega * x]
+        peak = max(float(np.hypot(*field_px)[inside].max()), 1e-9)
+        du, dv = (f * np.float32(amplitude_mm * PX_PER_MM / peak) for f in field_px)
         # A point of the print moves by (du, dv): the new texture samples the old one there minus it.
         texture = cv2.remap(self.texture, cols - du, rows - dv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
         step = SPEC_STEP_PX
