@@ -32,6 +32,9 @@ def check(
         if not file.is_file():  # read again below, with the files it names relative to its folder
             raise ConfigError(f"{file}: not a regular file; a cell configuration is checked from its file")
         load_cell_config(file)
+        from cellctl.plant.settings import plant_sections
+
+        plant_sections(data, source=str(file))  # the mqtt:/opcua: sections (docs/plant.md)
     if json_out:
         emit_json({"ok": True, "file": str(file), "kind": kind})
     else:

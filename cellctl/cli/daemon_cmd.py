@@ -31,7 +31,10 @@ def daemon(
 
     if log_level.lower() not in ("debug", "info", "warning", "error"):
         raise ConfigError(f"--log-level: {log_level!r} is not one of debug, info, warning, error")
+    from cellctl.plant.link import start_plant_link
+
     options = DaemonOptions(
+        plant_link=start_plant_link,
         config=config,
         dry_run=dry_run,
         socket_path=Path(socket_path or os.environ.get("CELLCTL_SOCKET") or DEFAULT_SOCKET),

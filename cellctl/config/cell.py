@@ -105,6 +105,10 @@ class CellConfig(BaseModel):
     arm: ArmConfig | None = None
     arm_file: Path | None = None
     cycle: CycleConfig = Field(default_factory=CycleConfig)
+    # The plant link (docs/plant.md): validated by cellctl.plant.settings.plant_sections
+    # when the daemon starts it (kept opaque here, as sim).
+    mqtt: dict[str, Any] | None = None
+    opcua: dict[str, Any] | None = None
     # The simulated cell's section: validated by sim_backends.config.SimSection
     # when the simulation starts (kept opaque here, see the module docstring).
     sim: dict[str, Any] | None = None

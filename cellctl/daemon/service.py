@@ -65,6 +65,10 @@ class DaemonOptions:
     seed: int = 0
     period_s: float = 0.02
     log_level: str = "info"
+    #: Starts the plant link (MQTT, OPC UA) from the configuration once the cell runs:
+    #: ``(config, controller, ledger, audit, source=) -> closable | None``; the CLI passes
+    #: cellctl.plant.link.start_plant_link (the daemon layer does not import the plant's).
+    plant_link: Any = None
 
 
 class SupervisorLoop:
@@ -176,6 +180,11 @@ def run(options: DaemonOptions) -> int:
             port = metrics.serve(options.metrics_port)
             closers.append(metrics.close)
             log.info("metrics endpoint", url=f"http://127.0.0.1:{port}/metrics")
+
+        if options.plant_link is not None and config is not None:
+            plant = options.plant_link(config, controller, cell.ledger, audit, source=str(options.config))
+            if plant is not None:
+                closers.append(plant.close)
 
         def publish(transition: Transition) -> None:
             # The transition's own state: by delivery time the machine may have moved on.

@@ -1,5 +1,9 @@
 """What the daemon starts for the plant: :class:`PlantLink`, from the two sections.
 
+The daemon layer does not import this one (it is above the daemon: it uses
+its access rules and audit log); ``cellctl daemon`` hands
+:func:`start_plant_link` to the service, which calls it once the cell runs.
+
 ``PlantLink(sections.mqtt, sections.opcua, controller, ledger, audit=...)``
 ``.start()`` enables the ledger's outbox (or disables it: a cell without a
 broker must not fill it), starts the MQTT :class:`~cellctl.plant.mqtt.Publisher`
@@ -19,7 +23,7 @@ from typing import Any
 from cellctl.errors import ConfigError
 from cellctl.ledger.outbox import Outbox
 from cellctl.logs import get_logger
-from cellctl.plant.settings import MqttSettings, OpcUaSettings
+from cellctl.plant.settings import MqttSettings, OpcUaSettings, plant_sections
 from cellctl.plant.tags import TagSource
 
 log = get_logger("plant")
@@ -80,3 +84,22 @@ class PlantLink:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def start_plant_link(config: Any, controller: Any, ledger: Any, audit_log: Any, *, source: str) -> PlantLink | None:
+    """The daemon's hook: validate the ``mqtt:``/``opcua:`` sections of ``config``
+    (a :class:`~cellctl.config.cell.CellConfig`, read from ``source``) and start
+    the link; None when the configuration has neither.  OPC UA calls go to
+    ``audit_log`` (the daemon's :class:`~cellctl.daemon.audit.AuditLog`) as
+    ``opcua:USER``, ``requested`` before they reach the cell."""
+    sections = plant_sections({"mqtt": config.mqtt, "opcua": config.opcua}, source=source)
+    if sections.mqtt is None and sections.opcua is None:
+        if ledger is not None:
+            Outbox(ledger).disable()
+        return None
+
+    def audit(entry: dict[str, Any]) -> None:
+        audit_log.record(command={"cmd": entry["command"], "via": entry["via"]}, outcome=entry["outcome"],
+                         uid=-1, user=f"opcua:{entry['user']}", pid=0, reason=entry["reason"] or None)
+
+    return PlantLink(sections.mqtt, sections.opcua, controller, ledger, audit=audit).start()

@@ -34,7 +34,9 @@ configuration) and has the level of its role; a method needs the level the
 socket API needs for the same command.  Every call and every refused login
 is handed to ``audit`` (one dict: ``via``, ``user``, ``role``, ``command``,
 ``outcome``, ``reason``).  Values follow ``tags()`` every
-``update_period_s`` (50 ms by default).
+``update_period_s`` (50 ms by default).  As on the socket API, a call is
+audited ``requested`` before it reaches the cell (not audited: not done,
+``BadInternalError``), then ``accepted`` or ``refused``.
 
 The server runs its asyncio loop in a thread of its own (``cellctl-opcua``);
 :meth:`PackMLServer.start` returns once it listens, :meth:`PackMLServer.close`
@@ -315,6 +317,8 @@ class PackMLServer:
         return await self._command("mode", MODE_LEVEL[name], {"mode": name})
 
     async def _command(self, command: str, level: Level, args: dict[str, Any]) -> Any:
+        """Check the caller's level, audit, then hand the command to the cell (audit first,
+        as the socket API: a call that could not be audited is not carried out)."""
         ua = self._ua.ua
         name = f"{command} {args['mode']}" if "mode" in args else command
         user = _caller.get()
@@ -322,15 +326,19 @@ class PackMLServer:
         if role is None or ROLE_LEVEL[role] < level:
             self._record(name, "refused", f"needs {level.name.lower()}, caller is {role or 'anonymous'}")
             return ua.StatusCode(ua.StatusCodes.BadUserAccessDenied)
+        if not self._record(name, "requested", ""):
+            return ua.StatusCode(ua.StatusCodes.BadInternalError)
         try:
-            await asyncio.get_running_loop().run_in_executor(None, lambda: self.controller.command(command, **args))
+            await asyncio.get_running_loop().run_in_executor(
+                None, lambda: self.controller.command(command, source="opcua", **args))
         except KNOWN_ERRORS as err:
             self._record(name, "refused", str(err))
             return ua.StatusCode(ua.StatusCodes.BadInvalidState)
         self._record(name, "accepted", "")
         return []
 
-    def _record(self, command: str, outcome: str, reason: str) -> None:
+    def _record(self, command: str, outcome: str, reason: str) -> bool:
+        """Hand one entry to ``audit``; False when it could not be written (said in the log)."""
         user = _caller.get()
         name = getattr(user, "name", None)
         entry = {"via": "opcua", "user": name or "anonymous",
@@ -341,6 +349,8 @@ class PackMLServer:
             self._audit(entry)
         except Exception as err:  # noqa: BLE001 -- an audit that cannot write is said, the call refused
             log.error("opcua audit failed", error=repr(err), entry=entry)
+            return False
+        return True
 
 
 def _rules(server: PackMLServer) -> Any:

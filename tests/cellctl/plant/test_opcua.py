@@ -38,10 +38,21 @@ class MachineController:
     def command(self, name: str, **args) -> int:
         self.commands.append((name, args))
         if name == "mode":
-            self.machine.set_mode(args["mode"], source="opcua")
+            self.machine.set_mode(args["mode"], source=args["source"])
         else:
-            self.machine.command(name, source="opcua")
+            self.machine.command(name, source=args["source"])
         return len(self.commands)
+
+
+class Audit(list):
+    """The audit callback: keeps the entries; raises while ``failing`` (a full disk)."""
+
+    failing = False
+
+    def __call__(self, entry: dict) -> None:
+        if self.failing:
+            raise OSError(28, "No space left on device")
+        self.append(entry)
 
 
 @pytest.fixture(scope="module")
@@ -53,13 +64,13 @@ def served(tmp_path_factory):
         ledger.add_item(f"r{n}")
         ledger.reject(f"r{n}", "torn")
     controller = MachineController()
-    audit: list[dict] = []
+    audit = Audit()
     users = {name: {"role": role, "password_hash": hash_password(PASSWORDS[name], iterations=1000)}
              for name, role in (("olga", "operator"), ("max", "maint"), ("vic", "view"))}
     settings = OpcUaSettings(endpoint=f"opc.tcp://127.0.0.1:{free_port()}/cellctl/", nodeset=nodeset,
                              cell="cell-4", users=users)
     server = PackMLServer(settings, controller, TagSource(controller.status, ledger.item_counts).read,
-                          audit=audit.append).start()
+                          audit=audit).start()
     yield settings, controller, audit, server
     server.close()
     ledger.close()
@@ -112,10 +123,12 @@ def test_users_have_the_socket_api_levels_and_every_call_is_audited(served):
     assert asyncio.run(_call(settings, "max", "SetUnitMode", 2)) == "Good"
     assert asyncio.run(_call(settings, "olga", "SetUnitMode", 1)) == "Good"
     assert asyncio.run(_call(settings, "olga", "SetUnitMode", 7)) == "BadInvalidArgument"
-    assert controller.commands == [("mode", {"mode": "maintenance"}), ("mode", {"mode": "production"})]
-    assert [(e["user"], e["role"], e["command"], e["outcome"]) for e in audit[-5:]] == [
+    assert controller.commands == [("mode", {"mode": "maintenance", "source": "opcua"}),
+                                   ("mode", {"mode": "production", "source": "opcua"})]
+    assert [(e["user"], e["role"], e["command"], e["outcome"]) for e in audit[-7:]] == [
         ("vic", "view", "reset", "refused"), ("olga", "operator", "mode manual", "refused"),
-        ("max", "maint", "mode maintenance", "accepted"), ("olga", "operator", "mode production", "accepted"),
+        ("max", "maint", "mode maintenance", "requested"), ("max", "maint", "mode maintenance", "accepted"),
+        ("olga", "operator", "mode production", "requested"), ("olga", "operator", "mode production", "accepted"),
         ("olga", "operator", "mode", "refused")]
 
 
@@ -123,7 +136,8 @@ def test_a_command_the_cell_refuses_is_bad_invalid_state(served):
     settings, controller, audit, _server = served
     # Start from Stopped: the machine refuses it (Reset first).
     assert asyncio.run(_call(settings, "olga", "BaseStateMachine.MachineState.ExecuteState.Start")) == "BadInvalidState"
-    assert audit[-1]["outcome"] == "refused" and "Start refused in state Stopped" in audit[-1]["reason"]
+    assert [e["outcome"] for e in audit[-2:]] == ["requested", "refused"]  # audited before it reached the cell
+    assert "Start refused in state Stopped" in audit[-1]["reason"]
 
 
 def test_a_wrong_password_is_refused_and_audited(served):
@@ -167,3 +181,14 @@ def test_a_missing_nodeset_is_one_line(tmp_path):
     settings = OpcUaSettings(nodeset=tmp_path / "none.xml")
     with pytest.raises(ConfigError, match=r"^opcua.nodeset: .*none.xml: no such file \(the PackML model"):
         PackMLServer(settings, MachineController(), lambda: {})
+
+
+def test_a_call_that_cannot_be_audited_is_not_carried_out(served):
+    settings, controller, audit, _server = served
+    before = list(controller.commands)
+    audit.failing = True
+    try:
+        result = asyncio.run(_call(settings, "olga", "BaseStateMachine.MachineState.Reset"))
+    finally:
+        audit.failing = False
+    assert result == "BadInternalError" and controller.commands == before
