@@ -28,10 +28,6 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
 from cellctl.config.loader import load_model
-from cellctl.errors import ConfigError
-
-# A board file is a few lines; anything larger is not one (checked before reading).
-MAX_BOARD_FILE_BYTES = 64 * 1024
 
 
 def dictionary_names() -> list[str]:
@@ -103,9 +99,6 @@ class BoardConfig(BaseModel):
 
 
 def load_board(path: str | Path) -> BoardConfig:
-    """Load ``board.yaml``; a missing, oversized or malformed file is a ConfigError naming the key."""
-    from cellctl.calibration.files import check_size
-
-    path = Path(path)
-    check_size(path, MAX_BOARD_FILE_BYTES, "board file", ConfigError)
+    """Load ``board.yaml`` (size-bounded by the loader); a missing or malformed file is a
+    ConfigError naming the key."""
     return load_model(path, BoardConfig)

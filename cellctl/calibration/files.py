@@ -1,7 +1,7 @@
 """The calibration commands' input files and their output ``cameras.yaml``.
 
-Every file's size is checked before it is read, a malformed line names its
-line number, and OUT.yaml is written to a temporary file in the same folder
+Every file is read through :mod:`cellctl.filelimits` (its size checked before
+it is read), a malformed line names its line number, and OUT.yaml is written to a temporary file in the same folder
 and renamed over the target only when it is complete and validates as a
 ``cameras.yaml`` — a failed command never leaves one behind.
 """
@@ -17,14 +17,11 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from cellctl.config.cameras import CamerasConfig, load_cameras
-from cellctl.errors import ConfigError, InputError
+from cellctl.config.cameras import CamerasConfig
+from cellctl.errors import InputError
+from cellctl.filelimits import MAX_CONFIG_BYTES, MAX_PAIRS_BYTES, read_bounded
 
-MAX_PAIRS_FILE_BYTES = 8 * 1024 * 1024
 MAX_PAIRS = 2000
-MAX_SMALL_FILE_BYTES = 1024 * 1024   # cameras.yaml, the flange-to-hand matrix
-# An image is read whole before it is decoded; a 20 Mpx camera's PNG stays well below this.
-MAX_IMAGE_FILE_BYTES = 256 * 1024 * 1024
 _RIGID_TOL = 1e-4
 
 
@@ -34,26 +31,6 @@ class PairEntry:
     left: Path
     right: Path
     T_base_flange: np.ndarray | None
-
-
-def check_size(path: Path, limit: int, what: str, error: type[Exception]) -> None:
-    """Refuse a missing, non-regular or larger than ``limit`` file before anything reads it."""
-    try:
-        size = path.stat().st_size
-    except FileNotFoundError as err:
-        raise error(f"{what} {path}: file not found") from err
-    except OSError as err:
-        raise error(f"{what} {path}: cannot read ({err.strerror or err})") from err
-    if not path.is_file():
-        raise error(f"{what} {path}: not a regular file")
-    if size > limit:
-        raise error(f"{what} {path}: {size} bytes, more than the {limit} this reads")
-
-
-def load_cameras_bounded(path: str | Path) -> CamerasConfig:
-    path = Path(path)
-    check_size(path, MAX_SMALL_FILE_BYTES, "cameras file", ConfigError)
-    return load_cameras(path)
 
 
 def rigid_matrix(value, what: str) -> np.ndarray:
@@ -85,11 +62,10 @@ def _resolve(name: str, base: Path) -> Path:
 def _json_lines(path: Path, what: str):
     """(label, where, object) for each non-empty line of a bounded JSONL file;
     InputError at the first line that is not a JSON object, or when none is."""
-    check_size(path, MAX_PAIRS_FILE_BYTES, what, InputError)
     try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as err:
-        raise InputError(f"{what} {path}: cannot read ({err})") from err
+        text = read_bounded(path, MAX_PAIRS_BYTES, what=what).decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise InputError(f"{what} {path}: not UTF-8 text ({err.reason})") from err
     count = 0
     for number, line in enumerate(text.splitlines(), start=1):
         if not line.strip():
@@ -158,11 +134,11 @@ def read_flange_to_hand(path: str | Path | None) -> np.ndarray:
     if path is None:
         return np.eye(4)
     path = Path(path)
-    check_size(path, MAX_SMALL_FILE_BYTES, "flange-to-hand file", InputError)
+    data = read_bounded(path, MAX_CONFIG_BYTES, what="flange-to-hand file")
     try:
-        value = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError) as err:
-        raise InputError(f"flange-to-hand file {path}: cannot read ({err})") from err
+        value = json.loads(data.decode("utf-8"))
+    except UnicodeDecodeError as err:
+        raise InputError(f"flange-to-hand file {path}: not UTF-8 text ({err.reason})") from err
     except (json.JSONDecodeError, RecursionError) as err:
         raise InputError(f"flange-to-hand file {path}: not valid JSON ({getattr(err, 'msg', type(err).__name__)})") from err
     return rigid_matrix(value, f"flange-to-hand file {path}")

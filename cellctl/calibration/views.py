@@ -133,11 +133,9 @@ def require_pairs(command: str, usable: int, minimum: int, total: int, dropped: 
 
 
 def read_view(path, what: str, camera):
-    """One image, size-checked before it is read and against ``camera.image_size`` after."""
-    from cellctl.calibration.files import MAX_IMAGE_FILE_BYTES, check_size
+    """One image (read bounded by cellctl.vision.io), checked against ``camera.image_size``."""
     from cellctl.vision.io import read_image
 
-    check_size(path, MAX_IMAGE_FILE_BYTES, what, InputError)
     image = read_image(path, what)
     height, width = image.shape[:2]
     if [width, height] != list(camera.image_size):

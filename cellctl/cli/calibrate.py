@@ -85,12 +85,13 @@ def _views_json(result) -> list[dict]:
 
 def _prepare(board: Path, pairs: Path, cameras: Path, with_flange: bool):
     from cellctl.calibration.board import load_board
+    from cellctl.config.cameras import load_cameras
     from cellctl.calibration.detection import BoardDetector
-    from cellctl.calibration.files import load_cameras_bounded, read_pairs
+    from cellctl.calibration.files import read_pairs
     from cellctl.calibration.views import DropLog, detect_pairs
 
     board_cfg = load_board(board)
-    cams = load_cameras_bounded(cameras)
+    cams = load_cameras(cameras)
     entries = read_pairs(pairs, with_flange=with_flange)
     dropped = DropLog()
     found = detect_pairs(entries, BoardDetector(board_cfg), cams, dropped)
@@ -243,8 +244,9 @@ def model_camera(
     import math
 
     from cellctl.calibration.board import load_board
+    from cellctl.config.cameras import load_cameras
     from cellctl.calibration.detection import BoardDetector
-    from cellctl.calibration.files import load_cameras_bounded, read_model_images, write_cameras
+    from cellctl.calibration.files import read_model_images, write_cameras
     from cellctl.calibration.model_camera import MAX_AXIS_TILT_DEG, ModelView, calibrate_model_camera
     from cellctl.calibration.report import camera_warnings, coverage_picture
     from cellctl.calibration.views import DropLog, read_view
@@ -254,7 +256,7 @@ def model_camera(
     if not (math.isfinite(board_thickness_mm) and 0.0 <= board_thickness_mm < 100.0):
         raise InputError(f"--board-thickness-mm must be in [0, 100), got {board_thickness_mm}")
     detector = BoardDetector(load_board(board))
-    cams = load_cameras_bounded(cameras)
+    cams = load_cameras(cameras)
     entries = read_model_images(images)
     dropped, views = DropLog(), []
     for entry in entries:
@@ -299,6 +301,82 @@ def model_camera(
                       for v, r in zip(result.views, result.view_rms)],
             "coverage": figures, "warnings": warnings, "out": str(out),
         })
+
+
+@calibrate_app.command("plan")
+def plan(
+    board: Path = _BOARD,
+    cameras: Path = _CAMERAS,
+    board_xyz: str = typer.Option(..., "--board-xyz", help="Centre of the board's face lying on the belt, base frame mm: x,y,z."),
+    board_yaw_deg: float = typer.Option(0.0, "--board-yaw-deg", help="Angle of the board's x axis from base x, about base z."),
+    near_joints: str = typer.Option("0,-26.5,0,-66.2,-180,87.4,0", "--near-joints",
+                                    help="Seven joint angles (deg) the first IK starts from (the observation posture)."),
+    max_tilt_deg: float = typer.Option(35.0, "--max-tilt-deg", help="Largest tilt of the hand off the board's normal."),
+    arm_config: Optional[Path] = typer.Option(None, "--arm-config", help="Arm file (config/arm.yaml layout)."),
+    out: Path = typer.Option(..., "--out", help="JSONL to write: one planned pose per line."),
+    json_out: bool = _JSON,
+) -> None:
+    """Arm poses for calibrate hand-eye over a board on the belt: reachable, safe, the board in both images."""
+    import json
+    import math
+
+    import numpy as np
+
+    from cellctl.calibration.board import load_board
+    from cellctl.config.cameras import load_cameras
+    from cellctl.calibration.poses import plan_hand_eye_poses
+    from cellctl.calibration.report import hand_motion_warnings
+    from cellctl.cli.common import parse_floats
+    from cellctl.kinematics.config import load_arm_config
+    from cellctl.kinematics.ik import Pa10Kinematics
+    from cellctl.kinematics.rotations import rot_z
+    from cellctl.motion.workspace import Workspace
+
+    out_console = _report(json_out)
+
+    def numbers(text: str, count: int, name: str) -> np.ndarray:
+        try:
+            return np.array(parse_floats(text, count, name))
+        except typer.BadParameter as err:   # one line, like every other bad input here
+            raise InputError(err.message) from err
+
+    centre = numbers(board_xyz, 3, "--board-xyz")
+    if not (math.isfinite(board_yaw_deg) and math.isfinite(max_tilt_deg) and 0.0 <= max_tilt_deg <= 60.0):
+        raise InputError(f"--max-tilt-deg must be in [0, 60] and --board-yaw-deg finite, got {max_tilt_deg}, "
+                         f"{board_yaw_deg}")
+    board_cfg = load_board(board)
+    cams = load_cameras(cameras)
+    kin = Pa10Kinematics(load_arm_config(arm_config))
+    near = np.radians(numbers(near_joints, 7, "--near-joints"))
+    if not kin.within_limits(near):
+        raise InputError("--near-joints: outside the joint limits")
+    T_base_board = np.eye(4)
+    T_base_board[:3, :3] = rot_z(math.radians(board_yaw_deg)) @ np.diag([1.0, -1.0, -1.0])  # face up
+    half = 0.5 * board_cfg.square_mm * np.array([board_cfg.squares_x, board_cfg.squares_y, 0.0])
+    T_base_board[:3, 3] = centre - T_base_board[:3, :3] @ half
+    poses, left_out = plan_hand_eye_poses(kin, Workspace(kin), cams, board_cfg, T_base_board, near,
+                                          max_tilt_deg=max_tilt_deg)
+    from cellctl.calibration.hand_eye import MIN_HAND_EYE_PAIRS
+
+    if len(poses) < MIN_HAND_EYE_PAIRS:
+        raise InputError(f"calibrate plan: {len(poses)} usable pose(s), at least {MIN_HAND_EYE_PAIRS} needed"
+                         + (f"; first left out: {left_out[0]}" if left_out else ""))
+    figures, warnings = hand_motion_warnings(np.array([p.T_base_hand for p in poses]))
+    lines = [json.dumps({"pose": i + 1, "joints_deg": np.round(np.degrees(p.joints_rad), 6).tolist(),
+                         "T_base_flange": _rounded(p.T_base_flange, 9), "tilt_deg": p.tilt_deg, "turn_deg": p.turn_deg})
+             for i, p in enumerate(poses)]
+    try:
+        out.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    except OSError as err:
+        raise InputError(f"--out {out}: cannot write ({err.strerror or err})") from err
+    for reason in left_out:
+        _say(out_console, f"left out {reason}")
+    _say(out_console, f"{len(poses)} poses planned, {len(left_out)} left out; the hand turns up to "
+         f"{figures['max_rotation_deg']:.1f} deg, {figures['second_axis_rms_deg']:.1f} deg RMS about a second axis")
+    _finish(out_console, warnings, out)
+    if json_out:
+        emit_json({"poses": len(poses), "left_out": left_out, "T_base_board": _rounded(T_base_board, 9),
+                   "hand": figures, "warnings": warnings, "out": str(out)})
 
 
 def register(app: typer.Typer) -> None:

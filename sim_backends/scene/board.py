@@ -149,7 +149,7 @@ def board_pose_facing(board: "cv2.aruco.CharucoBoard", distance_mm: float) -> np
     return T
 
 
-def board_outline(board: "cv2.aruco.CharucoBoard") -> np.ndarray:
+def _outline(board: "cv2.aruco.CharucoBoard") -> np.ndarray:
     """(4, 3) outer corners of the chessboard area in Σ_B."""
     sx, sy = board.getChessboardSize()
     w, h = sx * board.getSquareLength(), sy * board.getSquareLength()
@@ -162,25 +162,13 @@ def _rotation(axis_angle: np.ndarray) -> np.ndarray:
 
 def board_in_view(cams: list[RenderCamera], board: "cv2.aruco.CharucoBoard", T_world_board: np.ndarray,
                   margin_px: float = 8.0, max_view_angle_deg: float = 60.0) -> bool:
-    """True when the whole chessboard area lies inside every camera's image
-    (``margin_px`` from the edge), in front of it, and seen at most
-    ``max_view_angle_deg`` off its normal (the markers stay readable)."""
-    outline = transform_points(T_world_board, board_outline(board))
-    centre = outline.mean(axis=0)
-    normal = T_world_board[:3, 2]
-    for cam in cams:
-        in_cam = transform_points(cam.T_cam_world, outline)
-        if np.any(in_cam[:, 2] <= 50.0):
-            return False
-        view = centre - cam.centre_world
-        cos_angle = abs(float(normal @ view)) / float(np.linalg.norm(view))
-        if cos_angle < np.cos(np.radians(max_view_angle_deg)):
-            return False
-        uv = cam.project(outline)
-        if (np.any(uv < margin_px) or np.any(uv[:, 0] > cam.width - 1 - margin_px)
-                or np.any(uv[:, 1] > cam.height - 1 - margin_px)):
-            return False
-    return True
+    """True when every camera sees the whole chessboard area (the calibration
+    pose planner's test, :func:`cellctl.calibration.poses.outline_in_image`)."""
+    from cellctl.calibration.poses import outline_in_image
+
+    outline = _outline(board)
+    return all(outline_in_image(cam.K, cam.dist, (cam.width, cam.height), cam.T_cam_world @ T_world_board,
+                                outline, margin_px, max_view_angle_deg) for cam in cams)
 
 
 def random_board_poses(cams: list[RenderCamera], board: "cv2.aruco.CharucoBoard", count: int, *,

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import yaml
 
-from cellctl.calibration.files import MAX_IMAGE_FILE_BYTES, MAX_PAIRS_FILE_BYTES
+from cellctl.filelimits import MAX_IMAGE_BYTES, MAX_PAIRS_BYTES
 from cellctl.calibration.hand_eye import MIN_HAND_EYE_PAIRS
 from cellctl.calibration.stereo import MIN_STEREO_PAIRS
 
@@ -125,7 +125,7 @@ def test_empty_oversized_and_wrong_size_inputs(scene, tmp_path, capsys):
     assert "no lines" in refused(capsys, "stereo", scene, tmp_path, pairs=empty)
     big = tmp_path / "big.jsonl"
     with big.open("wb") as handle:
-        handle.truncate(MAX_PAIRS_FILE_BYTES + 1)
+        handle.truncate(MAX_PAIRS_BYTES + 1)
     assert "more than" in refused(capsys, "stereo", scene, tmp_path, pairs=big)
     import cv2
 
@@ -137,7 +137,7 @@ def test_empty_oversized_and_wrong_size_inputs(scene, tmp_path, capsys):
     assert "320 x 240" in line and "640 x 480" in line
     huge = tmp_path / "huge.png"
     with huge.open("wb") as handle:
-        handle.truncate(MAX_IMAGE_FILE_BYTES + 1)     # sparse: refused by its size, never read
+        handle.truncate(MAX_IMAGE_BYTES + 1)     # sparse: refused by its size, never read
     entries[0]["left"] = str(huge)
     line = refused(capsys, "stereo", scene, tmp_path, pairs=write_lines(tmp_path / "p.jsonl", entries))
     assert "line 1: left image" in line and "more than" in line

@@ -5,8 +5,9 @@ from __future__ import annotations
 import pytest
 import yaml
 
-from cellctl.calibration.board import MAX_BOARD_FILE_BYTES, load_board
+from cellctl.calibration.board import load_board
 from cellctl.errors import ConfigError
+from cellctl.filelimits import MAX_CONFIG_BYTES
 
 from .conftest import BOARD
 
@@ -58,6 +59,6 @@ def test_missing_not_yaml_and_oversized_files(tmp_path):
         load_board(write(tmp_path, "type: [charuco"))
     big = tmp_path / "big.yaml"
     with big.open("wb") as handle:
-        handle.truncate(MAX_BOARD_FILE_BYTES + 1)   # sparse: the size is refused before reading
+        handle.truncate(MAX_CONFIG_BYTES + 1)   # sparse: the size is refused before reading
     with pytest.raises(ConfigError, match="more than"):
         load_board(big)
