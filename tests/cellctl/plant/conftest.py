@@ -130,3 +130,17 @@ def cell_ledger(tmp_path):
     Outbox(book).enable(limit=10_000)
     yield book
     book.close()
+
+
+def cell_file(folder: Path, **sections) -> Path:
+    """config/cell.sim.yaml with its files named absolutely and ``sections`` added, as FOLDER/cell.yaml."""
+    import yaml
+
+    repo = Path(__file__).resolve().parents[3]
+    data = yaml.safe_load((repo / "config" / "cell.sim.yaml").read_text())
+    data["cameras"]["calibration"] = str(repo / "config" / "cameras.yaml")
+    data["arm_file"] = str(repo / "config" / "arm.yaml")
+    data.update(sections)
+    path = folder / "cell.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path

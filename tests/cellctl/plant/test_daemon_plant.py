@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import time
+from pathlib import Path
 
 import pytest
 import yaml
@@ -11,23 +12,18 @@ import yaml
 from cellctl.plant.settings import hash_password
 from tests.cellctl.daemon.conftest import REPO, Daemon, cli_json
 
-from .conftest import NEEDS_MOSQUITTO, Subscriber, free_port, retained
+from .conftest import NEEDS_MOSQUITTO, Subscriber, cell_file, free_port, retained
 from tests.cellctl.daemon.conftest import socket_folder  # noqa: F401  (fixture)
 from .test_opcua import PARTS, _node_client
 
 pytestmark = [NEEDS_MOSQUITTO, pytest.mark.skipif(isinstance(PARTS, str), reason=str(PARTS))]
 
 
-def _config(folder, broker, endpoint: str) -> object:
-    data = yaml.safe_load((REPO / "config" / "cell.sim.yaml").read_text())
-    data["cameras"]["calibration"] = str(REPO / "config" / "cameras.yaml")
-    data["arm_file"] = str(REPO / "config" / "arm.yaml")
-    data["mqtt"] = {"url": broker.url, "site": "hall-2", "cell": "cell-4", "status_period_s": 0.2}
-    data["opcua"] = {"endpoint": endpoint, "nodeset": str(PARTS[0]), "cell": "cell-4",
-                     "users": {"olga": {"role": "operator", "password_hash": hash_password("pw", iterations=1000)}}}
-    path = folder / "cell.yaml"
-    path.write_text(yaml.safe_dump(data))
-    return path
+def _config(folder, broker, endpoint: str) -> Path:
+    return cell_file(folder, mqtt={"url": broker.url, "site": "hall-2", "cell": "cell-4", "status_period_s": 0.2},
+                     opcua={"endpoint": endpoint, "nodeset": str(PARTS[0]), "cell": "cell-4",
+                            "users": {"olga": {"role": "operator",
+                                               "password_hash": hash_password("pw", iterations=1000)}}})
 
 
 def test_the_daemon_publishes_its_state_and_serves_packml(broker, tmp_path, socket_folder):

@@ -64,24 +64,18 @@ def test_config_check_names_a_bad_plant_key(tmp_path):
     import subprocess
     import sys
 
-    import yaml
-
     from tests.cellctl.daemon.conftest import REPO
 
-    data = yaml.safe_load((REPO / "config" / "cell.sim.yaml").read_text())
-    data["cameras"]["calibration"] = str(REPO / "config" / "cameras.yaml")
-    data["arm_file"] = str(REPO / "config" / "arm.yaml")
-    data["opcua"] = {"endpoint": "opc.tcp://0.0.0.0"}
-    path = tmp_path / "cell.yaml"
-    path.write_text(yaml.safe_dump(data))
+    from .conftest import cell_file
+
+    path = cell_file(tmp_path, opcua={"endpoint": "opc.tcp://0.0.0.0"})
     done = subprocess.run([sys.executable, "-m", "cellctl", "config", "check", str(path)], capture_output=True,
                           text=True, timeout=60, cwd=REPO)
     assert done.returncode == 2
     assert done.stderr.strip().splitlines() == [
         f"cellctl: error: {path}: opcua.endpoint: endpoint must be opc.tcp://HOST:PORT[/PATH] "
         "(got 'opc.tcp://0.0.0.0')"]
-    data["opcua"] = {"endpoint": "opc.tcp://0.0.0.0:4840"}
-    path.write_text(yaml.safe_dump(data))
+    path = cell_file(tmp_path, opcua={"endpoint": "opc.tcp://0.0.0.0:4840"})
     ok = subprocess.run([sys.executable, "-m", "cellctl", "config", "check", str(path)], capture_output=True,
                         text=True, timeout=60, cwd=REPO)
     assert ok.returncode == 0, ok.stderr
