@@ -2,7 +2,9 @@
 
 ``cellctl calibrate stereo`` (both hand cameras' intrinsics and their relative
 pose) and ``cellctl calibrate hand-eye`` (the pair's pose on the hand), from
-images of a ChArUco board.  With ``--json`` the last stdout line is one JSON
+images of a ChArUco board; besides the contract, ``calibrate model`` (the entry
+camera and ``belt_distance_mm``) and ``calibrate plan`` (arm poses for
+hand-eye over a board on the belt).  With ``--json`` the last stdout line is one JSON
 object and the human report goes to stderr.  Bad input raises
 InputError/ConfigError, which ``cellctl.cli.main`` prints as one line with exit
 code 2; OUT.yaml is written only when the command succeeds.
@@ -19,7 +21,7 @@ import typer
 from cellctl.cli.common import console, emit_json, err_console
 from cellctl.errors import InputError
 
-calibrate_app = typer.Typer(help="Calibrate the hand cameras from images of a ChArUco board.",
+calibrate_app = typer.Typer(help="Calibrate the cameras (the hand pair, the entry camera) from images of a ChArUco board.",
                             no_args_is_help=True)
 
 _BOARD = typer.Option(..., "--board", help="board.yaml (ChArUco board of the calibration contract).")
@@ -172,7 +174,7 @@ def stereo(
             "rig_translation_spread_mm": result.rig_translation_spread_mm,
             "views": _views_json(result),
             "coverage": figures, "warnings": warnings, "out": str(out),
-            "rotation_std_deg": float(np.degrees(np.linalg.norm(sol.std_rig[:3]))),
+            "rig_rotation_std_deg": float(np.degrees(np.linalg.norm(sol.std_rig[:3]))),
         })
 
 
