@@ -21,8 +21,10 @@ import typer
 from cellctl.cli.common import console, emit_json, err_console
 from cellctl.errors import InputError
 
-calibrate_app = typer.Typer(help="Calibrate the cameras (the hand pair, the entry camera) from images of a ChArUco board.",
-                            no_args_is_help=True)
+calibrate_app = typer.Typer(
+    help="Calibrate the cameras (the hand pair, the entry camera) from images of a ChArUco board.",
+    no_args_is_help=True,
+)
 
 _BOARD = typer.Option(..., "--board", help="board.yaml (ChArUco board of the calibration contract).")
 _CAMERAS = typer.Option(..., "--cameras", help="cameras.yaml to start from.")
