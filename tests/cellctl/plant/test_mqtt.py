@@ -202,14 +202,15 @@ def test_sigkill_while_publishing_loses_nothing_after_restart(broker, tmp_path):
     from cellctl.ledger import Ledger
 
     with Ledger.open(path) as book:
-        recorded = [r.item_id for r in book.items()]
+        # The kill may fall between an item's arrival and its reject: expect what the ledger holds.
+        expected = [(kind, r.item_id) for r in book.items()
+                    for kind in (("recorded", "rejected") if r.state.value == "rejected" else ("recorded",))]
         outbox = Outbox(book)
         with Publisher(MqttSettings(url=broker.url, site="s", cell="c"), outbox):
             assert _wait(lambda: outbox.fill().waiting == 0)
-            events = peer.wait_for(lambda e: len({x["id"] for x in e}) >= 2 * len(recorded))
+            events = peer.wait_for(lambda e: len({x["id"] for x in e}) >= len(expected))
     peer.close()
-    assert len(recorded) >= 41
+    assert len(expected) >= 82
     unique = list({e["id"]: e for e in events}.values())
-    assert [(e["event"], e["item"]) for e in unique] == [
-        (kind, item) for item in recorded for kind in ("recorded", "rejected")]
-    assert [e["seq"] for e in unique] == list(range(1, 2 * len(recorded) + 1))
+    assert [(e["event"], e["item"]) for e in unique] == expected
+    assert [e["seq"] for e in unique] == list(range(1, len(expected) + 1))
