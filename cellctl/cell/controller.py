@@ -57,6 +57,7 @@ from cellctl.cell.devices import CellDevices
 from cellctl.cell.manual import Done, DryRunMotion, LinkMotion, ManualMotion
 from cellctl.cell.settings import BoxAssigner, cycle_settings
 from cellctl.config.cell import CellConfig
+from cellctl.config.taught import load_postures, site_path
 from cellctl.errors import KNOWN_ERRORS, CellError, ConfigError, SupervisorError
 from cellctl.ledger import ItemState, Ledger
 from cellctl.ledger.recorder import TransitionRecorder
@@ -264,6 +265,8 @@ class CellController:
         self.machine = machine or PackMLMachine(initial=State.STOPPED, mode=UnitMode.PRODUCTION)
         self.joints = tuple(config.arm_config().joint_names) if config is not None else JOINTS
         self.outputs = tuple(config.io.outputs) if config is not None else OUTPUTS
+        #: Taught postures (``home``, ``observation``, …) of the site file beside the config, checked here.
+        self.postures = load_postures(site_path(config), config.arm_config()) if config is not None else {}
         self._output_table = {name: False for name in self.outputs}  # dry run
         self.ledger: Ledger | None = None
         self.arm: Any = None
@@ -275,6 +278,7 @@ class CellController:
         self.motion: ManualMotion | None = DryRunMotion(self.joints) if devices is None else None
         #: The last transition that stopped, held or suspended the machine (for the attention list).
         self.last_stop: Transition | None = None
+        self._cycle_error_seen: tuple[str, int] | None = None  # (error, items done when it came)
         #: Why the current acting state could not complete ("" once it did).
         self.acting_error = ""
         self.actions: dict[State, Callable[[], None]] = {}
@@ -580,6 +584,30 @@ class CellController:
         if self.motion is not None:
             self.motion.jog_stop()
 
+    def teach(self, name: str) -> dict[str, Any]:
+        """Store the arm's current posture as ``name`` in the site file (Maintenance or Manual,
+        every joint homed, no motion running); returns the posture, its old value and the file."""
+        from cellctl.config.taught import teach
+
+        self.machine.require_manual_motion("teaching")
+        if self.config is None:
+            raise SupervisorError("teaching needs the cell configuration (--config): the site file lies beside it")
+        status = self.motion_status()
+        homed = status.get("homed") or {}
+        unhomed = [joint for joint, ok in homed.items() if not ok]
+        if not homed or unhomed:
+            raise SupervisorError(f"teach {name} refused: joints not homed ({', '.join(unhomed) or 'no arm'}); "
+                                  "their positions are not referenced: `cellctl home --all` first")
+        if status.get("motion", "idle") != "idle":
+            raise SupervisorError(f"teach {name} refused while the arm moves ({status.get('motion')})")
+        path = site_path(self.config)
+        old, new = teach(path, name, status["joints_deg"], self.config.arm_config())
+        self.postures[name] = new
+        log.info("posture_taught", posture=name, joints_deg=new.joints_deg,
+                 old=old.joints_deg if old is not None else None, site_file=str(path))
+        return {"posture": name, "site_file": str(path), "new": new.joints_deg,
+                "old": old.joints_deg if old is not None else None}
+
     def motion_status(self) -> dict[str, Any]:
         """``homed``, ``joints_deg``, ``motion`` … of the manual-motion layer ({} without one)."""
         return self.motion.status() if self.motion is not None else {}
@@ -625,16 +653,38 @@ class CellController:
             raise SupervisorError(str(err)) from err
 
     def cycle_status(self) -> dict[str, Any] | None:
-        """The pick cycle's figures (cell mode), else None."""
+        """The pick cycle's figures (cell mode), else None.
+
+        ``item`` and ``step``: the item the cycle works on and its step (the ledger's
+        newest item that is not final; None between items).  ``last_error``: the cycle's
+        last failure while it still holds, '' once an item was finished after it."""
         if self.mode != "cell":
             return None
+        item, step = self._cycle_item()
         return {
             "state": self.machine.state.title,
             "mode": self.machine.mode.title,
-            "last_error": self.worker.last_error if self.worker else "",
+            "item": item,
+            "step": step,
+            "last_error": self.cycle_error(),
             "items_done": self.worker.items_done if self.worker else 0,
             "boxes": self.boxes_status(),
         }
+
+    def cycle_error(self) -> str:
+        """The pick cycle's last failure, '' once the cycle finished an item after it."""
+        worker = self.worker
+        if worker is None or not worker.last_error:
+            return ""
+        seen = self._cycle_error_seen
+        if seen is None or seen[0] != worker.last_error:
+            # First seen now: the items finished so far came before it (the cycle aborted).
+            seen = self._cycle_error_seen = (worker.last_error, worker.items_done)
+        return "" if worker.items_done > seen[1] else worker.last_error
+
+    def _cycle_item(self) -> tuple[str | None, str | None]:
+        if self.ledger is None:
+            return None, None
 
     # States in which the rack may be emptied: the cycle is not running.
     BOX_EXCHANGE_STATES = (State.STOPPED, State.IDLE, State.ABORTED, State.COMPLETE)
@@ -752,6 +802,8 @@ class CellController:
     def _on_transition(self, transition: Transition) -> None:
         if transition.to_state in (State.ABORTING, State.STOPPING, State.HOLDING, State.SUSPENDING):
             self.last_stop = transition
+            if transition.source == "cycle" and self.worker is not None:
+                self._cycle_error_seen = (transition.reason, self.worker.items_done)
             if transition.to_state in (State.ABORTING, State.STOPPING) and self.motion is not None:
                 try:
                     self.motion.abort()

@@ -17,13 +17,20 @@ console = Console(highlight=False)
 err_console = Console(stderr=True, highlight=False)
 
 
-# The exit codes of both error trees (``cellctl.errors`` and ``drivers.errors``):
-#   0  done
-#   1  refused or not completed: a supervisor refusal, a motion or driver failure
-#   2  bad input: configuration, an argument, a file (ConfigError, InputError,
-#      DriverConfigError, InvalidArgumentError)
-#   3  no daemon on the socket; 4 access denied (cellctl.daemon.client)
-# A CellError carries its code (``exit_code``); a driver error is mapped here.
+# The one exit-code table of every command, for both error trees (``cellctl.errors`` and
+# ``drivers.errors``).  A CellError carries its code (``exit_code``): InputError and
+# ConfigError 2, DaemonUnavailableError 3, AccessDeniedError 4 (cellctl.daemon.client), the
+# rest 1; a driver error is mapped in DRIVER_EXIT_CODES; a usage error of the command line
+# (a missing argument, an option out of range) is 2.  README.md and ``--help`` show this table.
+EXIT_CODES: dict[int, str] = {
+    0: "done (the command reached its end: the target state, the motion finished)",
+    1: "refused or failed (the cell refused it, a motion, device or command did not complete)",
+    2: "bad input (an argument, option, configuration or file)",
+    3: "no daemon (nothing answers on the control socket)",
+    4: "permission denied (the caller's group may not do this)",
+}
+EXIT_CODES_EPILOG = "Exit codes: " + " · ".join(f"{code} {text.split(' (')[0]}" for code, text in EXIT_CODES.items()) + "."
+USAGE_EXIT_CODE = 2
 DRIVER_EXIT_CODES: dict[type[Exception], int] = {DriverConfigError: 2, InvalidArgumentError: 2}
 
 
@@ -80,3 +87,39 @@ def _jsonable(value: Any) -> Any:
     if isinstance(value, np.ndarray):
         return value.tolist()
     raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
+# Pydantic's words for the bounds of an option (typer checks ``min=``/``max=`` with pydantic).
+_BOUND_WORDS = {"less_than_equal": ("at most", "le"), "less_than": ("below", "lt"),
+                "greater_than_equal": ("at least", "ge"), "greater_than": ("above", "gt")}
+
+
+def usage_message(err: Exception) -> str:
+    """One line for a command-line usage error; a bound in the project's words.
+
+    >>> from pydantic import Field, TypeAdapter, ValidationError
+    >>> from typing import Annotated
+    >>> try:
+    ...     TypeAdapter(Annotated[float, Field(le=30)]).validate_python(45.0)
+    ... except ValidationError as cause:
+    ...     bad = typer.BadParameter("Input should be less than or equal to 30", param_hint="'STEP_DEG'")
+    ...     bad.__cause__ = cause
+    >>> usage_message(bad)
+    "'STEP_DEG' must be at most 30, got 45.0"
+    """
+    from pydantic import ValidationError
+
+    cause = err.__cause__
+    if isinstance(err, typer.BadParameter) and isinstance(cause, ValidationError):
+        first = cause.errors(include_url=False)[0]
+        words = _BOUND_WORDS.get(first["type"])
+        hint = err.param_hint or (err.param.get_error_hint() if err.param is not None else "the value")
+        if isinstance(hint, (list, tuple)):
+            hint = " / ".join(hint)
+        if words is not None:
+            bound = first.get("ctx", {}).get(words[1])
+            bound = f"{bound:g}" if isinstance(bound, (int, float)) else bound
+            return f"{hint} must be {words[0]} {bound}, got {first.get('input')}"
+        return f"{hint}: {first['msg'].lower()}, got {first.get('input')!r}"
+    format_message = getattr(err, "format_message", None)
+    return format_message() if callable(format_message) else str(err)

@@ -11,7 +11,7 @@ import typer
 def daemon(
     config: Path = typer.Option(None, "--config", help="Cell configuration (e.g. config/cell.sim.yaml)."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Run the PackML machine without any device."),
-    socket_path: str = typer.Option(None, "--socket", help="Control socket [env CELLCTL_SOCKET; /run/cellctl/control.sock]."),
+    socket_path: str = typer.Option(None, "--socket", help="Control socket \\[env CELLCTL_SOCKET; /run/cellctl/control.sock]."),
     audit: Path = typer.Option(Path("/var/log/cellctl/audit.jsonl"), "--audit", help="Audit log (JSON lines)."),
     ledger: Path = typer.Option(None, "--ledger",
                                 help="Item ledger (SQLite) [cycle.ledger of --config; /var/lib/cellctl/ledger.sqlite3]."),

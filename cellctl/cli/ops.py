@@ -9,8 +9,9 @@ attention, the cycle's count and last error), the PackML commands (``start``,
 
 A command that changes the machine prints its serial and, unless
 ``--no-wait``, waits up to ``--timeout S`` for its completion (the state the
-command leads to).  Exit codes: 0 done; 1 refused by the machine or not
-completed; 2 bad argument or request; 3 no daemon; 4 access denied.
+command leads to).  Exit codes (:data:`cellctl.cli.common.EXIT_CODES`): 0 done;
+1 refused by the machine or not completed (a jog that did not move, a jog the
+deadman stopped); 2 bad argument or request; 3 no daemon; 4 access denied.
 """
 
 from __future__ import annotations
@@ -20,9 +21,8 @@ from pathlib import Path
 from typing import Any
 
 import typer
-from rich.table import Table
-
 from rich.markup import escape
+from rich.table import Table
 
 from cellctl.cli.common import console, emit_json, err_console
 from cellctl.daemon.client import (
@@ -32,10 +32,11 @@ from cellctl.daemon.client import (
     socket_path,
     stop_socket_path,
 )
-from cellctl.daemon.protocol import ITEM_PATTERN, MAX_NOTE_CHARS
+from cellctl.daemon.protocol import ITEM_PATTERN, MAX_JOG_SPEED_DEG_S, MAX_JOG_STEP_DEG, MAX_JOG_STEP_MM, MAX_NOTE_CHARS
 from cellctl.errors import InputError
 
-SOCKET_HELP = "Control socket [env CELLCTL_SOCKET; default /run/cellctl/control.sock]."
+# Escaped: typer renders help as rich markup, which would take "[env …]" for a style tag.
+SOCKET_HELP = escape("Control socket [env CELLCTL_SOCKET; default /run/cellctl/control.sock].")
 SocketOption = typer.Option(None, "--socket", help=SOCKET_HELP)
 JsonOption = typer.Option(False, "--json", help="Print the result as JSON.")
 TimeoutOption = typer.Option(10.0, "--timeout", min=0.1, max=600.0, help="Seconds to wait for completion.")
@@ -82,13 +83,34 @@ def _status_table(status: dict[str, Any]) -> Table:
     table.add_row("devices", "none (dry run)" if status.get("dry_run") else ", ".join(status.get("devices", [])))
     homed = status.get("homed") or {}
     if homed:
-        table.add_row("homed", ", ".join(j for j, h in homed.items() if h) or "none")
-    if status.get("motion") and status["motion"] != "idle":
+        names = [j for j, h in homed.items() if h]
+        table.add_row("homed", "all" if len(names) == len(homed) else ", ".join(names) or "none")
+    joints = status.get("joints_deg") or {}
+    if joints:
+        table.add_row("joints (deg)", "  ".join(f"{name} {deg:+.2f}" for name, deg in joints.items()))
+    pose = status.get("tool_pose")
+    if pose:
+        where = (f"x {pose['x_mm']:.1f}  y {pose['y_mm']:.1f}  z {pose['z_mm']:.1f} mm  "
+                 f"roll {pose['roll_deg']:.1f}  pitch {pose['pitch_deg']:.1f}  yaw {pose['yaw_deg']:.1f} deg")
+        if homed and not all(homed.values()):
+            where += "  (not every joint homed: not referenced)"
+        table.add_row("tool (pad centre)", where)
+    if "drives_enabled" in status:
+        table.add_row("drives", "enabled" if status["drives_enabled"] else "not enabled (`cellctl reset` enables them)")
+    if status.get("motion"):
         table.add_row("motion", f"{status['motion']}: {status.get('motion_detail', '')}".rstrip(": "))
+    if status.get("motion_error"):
+        table.add_row("motion error", escape(str(status["motion_error"])))
+    inputs = status.get("inputs")
+    if inputs:
+        table.add_row("inputs", _inputs_text(inputs))
+    elif status.get("io_error"):
+        table.add_row("inputs", f"unreadable: {escape(str(status['io_error']))}")
     cycle = status.get("cycle")
     if cycle:
+        table.add_row("cycle item", f"{cycle['item']} (step {cycle.get('step') or '?'})" if cycle.get("item") else "none")
         table.add_row("items done", str(cycle.get("items_done", 0)))
-        table.add_row("last cycle error", cycle.get("last_error") or "none")
+        table.add_row("last cycle error", escape(str(cycle.get("last_error") or "none")))
         boxes = cycle.get("boxes")
         if boxes:
             free = boxes.get("free") or []
@@ -97,19 +119,35 @@ def _status_table(status: dict[str, Any]) -> Table:
     return table
 
 
+def _inputs_text(inputs: dict[str, Any]) -> str:
+    """The safety and supply inputs in words (1 = healthy / closed / pressure OK / vacuum)."""
+    vacuum = [str(pad) for pad, on in enumerate(inputs.get("vacuum") or [], start=1) if on]
+    return ", ".join([
+        "E-stop chain " + ("closed" if inputs.get("estop_healthy") else "OPEN"),
+        "door " + ("closed" if inputs.get("door_closed") else "OPEN"),
+        "air pressure " + ("ok" if inputs.get("air_pressure_ok") else "LOW"),
+        "vacuum " + (f"on pad(s) {', '.join(vacuum)}" if vacuum else "none"),
+    ])
+
+
 def _print_status(status: dict[str, Any]) -> None:
     """The state table, then what needs the operator (each finding's what, and under it what to do)."""
     console.print(_status_table(status))
+    for line in _attention_lines(status):
+        console.print(line)
+
+
+def _attention_lines(status: dict[str, Any]) -> list[str]:
     findings = status.get("attention")
     if findings is None:
-        return
-    console.print()
+        return []
     if not findings:
-        console.print("Nothing needs your attention.")
-        return
+        return ["", "Nothing needs your attention."]
+    lines = [""]
     for finding in findings:
-        console.print(f"[bold yellow]{escape(str(finding.get('what', '')))}[/]")
-        console.print(f"  {escape(str(finding.get('do', '')))}")
+        lines.append(f"[bold yellow]{escape(str(finding.get('what', '')))}[/]")
+        lines.append(f"  {escape(str(finding.get('do', '')))}")
+    return lines
 
 
 def status(
@@ -118,19 +156,41 @@ def status(
     json_out: bool = JsonOption,
     socket: str = SocketOption,
 ) -> None:
-    """Show the PackML state, unit mode, valid commands and what needs your attention."""
+    """Show the PackML state, unit mode, joints (deg), tool pose, homed, inputs, the cycle's item
+    and step, and what needs your attention; --watch refreshes in place (Ctrl-C ends it)."""
     with ControlClient(socket_path(socket)) as client:
+        if watch and not json_out:
+            _watch(client, interval_s)
+            return
         while True:
             snapshot = client.call({"cmd": "status"})["status"]
             if json_out:
                 emit_json(snapshot)
             else:
-                if watch:
-                    console.clear()
                 _print_status(snapshot)
             if not watch:
                 return
             time.sleep(interval_s)
+
+
+def _watch(client: ControlClient, interval_s: float) -> None:
+    """``status --watch``: one live screen (rich Live), redrawn every ``interval_s``."""
+    from rich.console import Group
+    from rich.live import Live
+
+    def screen() -> Group:
+        snapshot = client.call({"cmd": "status"})["status"]
+        stamp = time.strftime("%H:%M:%S")
+        return Group(f"cellctl status --watch  {stamp}  (every {interval_s:g} s, Ctrl-C ends)",
+                     _status_table(snapshot), *_attention_lines(snapshot))
+
+    try:
+        with Live(screen(), console=console, auto_refresh=False, screen=False) as live:
+            while True:
+                time.sleep(interval_s)
+                live.update(screen(), refresh=True)
+    except KeyboardInterrupt:
+        return
 
 
 def _packml(name: str):
@@ -177,13 +237,17 @@ jog_app = typer.Typer(help="Jog the arm (Maintenance or Manual mode).", no_args_
 _NEGATIVE_OK = {"ignore_unknown_options": True}
 
 
-def _number(text: str, name: str) -> float:
+def _number(text: str, name: str, limit: float | None = None, unit: str = "", what: str = "jog") -> float:
+    """One finite number; with ``limit``: within ±limit (the control API's bound, in its unit)."""
     from cellctl.cli.common import parse_floats
 
     try:
-        return parse_floats(text, 1, name)[0]
+        value = parse_floats(text, 1, name)[0]
     except typer.BadParameter as err:
         raise InputError(str(err.message)) from None
+    if limit is not None and not abs(value) <= limit:
+        raise InputError(f"{what}: {name} must be within ±{limit:g} {unit}, got {value:g}".rstrip())
+    return value
 
 
 # Continuous jogs: one keep-alive request per period (the deadman stops the arm 200 ms after the last).
@@ -209,10 +273,13 @@ def jog_joint(
     if step_deg is not None:
         if for_s is not None:
             raise InputError("jog joint: --for goes with --continuous SPEED, not with STEP_DEG")
-        request: dict[str, Any] = {"cmd": "jog_joint", "joint": name, "step_deg": _number(step_deg, "STEP_DEG")}
+        step = _number(step_deg, "STEP_DEG", MAX_JOG_STEP_DEG, "deg", "jog joint")
+        request: dict[str, Any] = {"cmd": "jog_joint", "joint": name, "step_deg": step}
         _send(request, socket, json_out=json_out, timeout_s=60.0, no_wait=False, what=f"Jog {name}")
         return
-    speed = _number(continuous, "--continuous")
+    speed = _number(continuous, "--continuous", MAX_JOG_SPEED_DEG_S, "deg/s", "jog joint")
+    if speed == 0:
+        raise InputError("jog joint: --continuous SPEED must not be 0")
     seconds = DEFAULT_JOG_FOR_S if for_s is None else _number(for_s, "--for")
     if not 0 < seconds <= MAX_JOG_FOR_S:
         raise InputError(f"jog joint: --for must be in (0, {MAX_JOG_FOR_S:g}] s, got {for_s}")
@@ -222,17 +289,19 @@ def jog_joint(
 def _jog_continuous(name: str, speed: float, seconds: float, socket: str | None, json_out: bool) -> None:
     """Send the speed request every KEEPALIVE_PERIOD_S for ``seconds``, then jog_stop (also on Ctrl-C or a refusal)."""
     request = {"cmd": "jog_joint", "joint": name, "speed_deg_s": speed}
-    keepalives, interrupted, detail = 0, False, ""
+    keepalives, interrupted, detail, number = 0, False, "", None
     with ControlClient(socket_path(socket)) as client:
         start_deg = _joint_deg(client, name)
         started = time.monotonic()
         try:
             next_due = started
             while True:
-                client.call(request)  # refused (mode, state, another motion): SupervisorError, exit 1
+                client.call(request)  # refused (mode, state, a limit, another motion): SupervisorError, exit 1
                 keepalives += 1
                 if keepalives == 1:
-                    detail = client.call({"cmd": "status"})["status"].get("motion_detail", "")
+                    first = client.call({"cmd": "status"})["status"]
+                    detail = first.get("motion_detail", "")
+                    number = (first.get("jog") or {}).get("number")
                 next_due += KEEPALIVE_PERIOD_S
                 if next_due - started >= seconds:
                     time.sleep(max(0.0, started + seconds - time.monotonic()))  # within the deadman of the last
@@ -252,9 +321,14 @@ def _jog_continuous(name: str, speed: float, seconds: float, socket: str | None,
         raise CommandFailedError(f"jog stop refused: {stop_reply.get('error', '?')}")
     end_deg = (status.get("joints_deg") or {}).get(name)
     moved = None if start_deg is None or end_deg is None else end_deg - start_deg
+    jog = status.get("jog") or {}
+    failure = _jog_failure(name, moved, number, jog, status.get("motion_error", ""))
     result = {"joint": name, "speed_deg_s": speed, "jogged_s": round(jogged_s, 2), "keepalives": keepalives,
               "interrupted": interrupted, "detail": detail, "moved_deg": None if moved is None else round(moved, 3),
+              "ended": jog.get("ended", ""), "limit": jog.get("limit", ""), "outcome": "failed" if failure else "done",
               "motion_error": status.get("motion_error", "")}
+    if failure:
+        result["reason"] = failure
     if json_out:
         emit_json(result)
     else:
@@ -264,10 +338,33 @@ def _jog_continuous(name: str, speed: float, seconds: float, socket: str | None,
                       f"stopped{moved_text}", markup=False)
         if "clamped" in detail:
             console.print(detail, markup=False)
-        if result["motion_error"]:
-            console.print(f"motion error: {result['motion_error']}", markup=False)
+        if result["limit"] and not failure:
+            console.print(result["limit"], markup=False)
     if interrupted:
         raise KeyboardInterrupt
+    if failure:
+        raise CommandFailedError(failure)
+
+
+# Less than this is "did not move" (the encoders' resolution is far finer).
+MIN_JOG_MOVE_DEG = 0.01
+
+
+def _jog_failure(name: str, moved: float | None, number: int | None, jog: dict[str, Any], motion_error: str) -> str:
+    """Why a continuous jog of ``name`` failed, '' when it ran as asked: stopped by the deadman or
+    restarted after it, stopped by the safe range or a stream error, held at a limit, or did not move."""
+    ended = str(jog.get("ended") or "")
+    if number is not None and jog.get("number") not in (None, number):
+        return (f"jog {name}: the deadman stopped the jog and a late keep-alive started another "
+                f"({jog.get('number', 0) - number} more); jog again")
+    if ended and ended != "stopped by jog stop":
+        return f"jog {name}: {ended}"
+    if motion_error:
+        return f"jog {name}: {motion_error}"
+    if moved is not None and abs(moved) < MIN_JOG_MOVE_DEG:
+        why = jog.get("limit") or "no reason reported: `cellctl status` and `cellctl logs` show the cell"
+        return f"jog {name} did not move ({moved:+.2f} deg): {why}"
+    return ""
 
 
 def _joint_deg(client: ControlClient, name: str) -> float | None:
@@ -287,7 +384,8 @@ def jog_cart(
         raise InputError(f"jog cart: axis {axis!r} is not one of x, y, z, rz")
     if frame not in ("hand", "world"):
         raise InputError(f"jog cart: --frame {frame!r} is not one of hand, world")
-    request = {"cmd": "jog_cart", "axis": axis, "step": _number(step, "STEP"), "frame": frame}
+    limit, unit = (MAX_JOG_STEP_DEG, "deg") if axis == "rz" else (MAX_JOG_STEP_MM, "mm")
+    request = {"cmd": "jog_cart", "axis": axis, "step": _number(step, "STEP", limit, unit, "jog cart"), "frame": frame}
     _send(request, socket, json_out=json_out, timeout_s=60.0, no_wait=False, what=f"Jog {axis} ({frame})")
 
 
@@ -365,7 +463,7 @@ def io(
     json_out: bool = JsonOption,
     socket: str = SocketOption,
 ) -> None:
-    """Show the outputs, or force one."""
+    """Show the inputs (E-stop chain, door, air pressure, vacuum, buttons) and the outputs, or force an output."""
     if force is not None:
         name, sep, value = force.partition("=")
         if not sep or value not in ("0", "1") or not name:
@@ -378,7 +476,24 @@ def io(
     if json_out:
         emit_json(state)
         return
-    table = Table("output", "value")
+    inputs = state.get("inputs")
+    if inputs:
+        table = Table("input", "value", "meaning", title="inputs")
+        meaning = {"estop_healthy": ("E-stop chain closed", "E-stop chain OPEN"),
+                   "door_closed": ("door closed", "door OPEN"),
+                   "air_pressure_ok": ("air pressure ok", "air pressure LOW"),
+                   "start_button": ("pressed", "-"), "reset_button": ("pressed", "-")}
+        for key, (on_text, off_text) in meaning.items():
+            if key in inputs:
+                table.add_row(key, "1" if inputs[key] else "0", on_text if inputs[key] else off_text)
+        for pad, on in enumerate(inputs.get("vacuum") or [], start=1):
+            table.add_row(f"vacuum_{pad}", "1" if on else "0", "holds" if on else "-")
+        shown = set(meaning) | {f"vacuum_{i}" for i in range(1, 5)}
+        for key, on in (inputs.get("signals") or {}).items():
+            if key not in shown:
+                table.add_row(key, "1" if on else "0", "")
+        console.print(table)
+    table = Table("output", "value", title="outputs" + (" (dry run)" if state.get("dry_run") else ""))
     for name, on in state["outputs"].items():
         table.add_row(name, "1" if on else "0")
     console.print(table)

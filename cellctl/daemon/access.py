@@ -7,7 +7,7 @@ Three groups, each including the rights of the ones below it:
                                  — stopping is always allowed to anyone who may connect
 ``cellctl-operator``  (OPERATOR) + reset, start, stop, hold, unhold, suspend, unsuspend,
                                  abort, clear, complete, mode production, resolve an item
-``cellctl-maint``     (MAINT)    + mode maintenance / manual, home, jog, force outputs
+``cellctl-maint``     (MAINT)    + mode maintenance / manual, home, jog, force outputs, teach
 ============================  ==========================================================
 
 root (uid 0) may do everything.  A caller in none of the groups gets no
@@ -82,6 +82,7 @@ COMMAND_LEVEL: dict[str, Level] = {
     "jog_joint": Level.MAINT,
     "jog_cart": Level.MAINT,
     "force_output": Level.MAINT,
+    "teach": Level.MAINT,
 }
 MODE_LEVEL: dict[str, Level] = {"production": Level.OPERATOR, "maintenance": Level.MAINT, "manual": Level.MAINT}
 

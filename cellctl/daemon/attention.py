@@ -160,7 +160,9 @@ def operator_attention(cell: Any) -> list[dict[str, str]]:
         flagged = [r.as_dict() for r in cell.ledger.items(states=("needs_attention",))]
         held = cell.ledger.items(states=("held",))
         held_item = held[0].item_id if held else None
-    cycle_error = cell.worker.last_error if cell.worker is not None and state == "Aborted" else ""
+    # The cycle's failure is the cause only when the cycle itself stopped the cell last (not a door trip after it).
+    cycle_error = (cell.cycle_error() if cell.worker is not None and state == "Aborted"
+                   and last is not None and last.source == "cycle" else "")
     homing_error = cell.motion_status().get("homing_error", "") or ""
     return findings_for(state=state, stop_reason=last.reason if last else "", stop_source=last.source if last else "",
                         inputs=inputs, io_error=io_error, drive_faults=drive_faults, flagged_items=flagged,

@@ -89,9 +89,18 @@ class ApiController:
     # -- reading -----------------------------------------------------------
 
     def status(self) -> dict[str, Any]:
+        """The machine's snapshot, the cell (devices, dry run), manual motion (``joints_deg``,
+        ``homed``, ``tool_pose``, ``motion*``, ``jog``), ``inputs`` (the coupler's, with devices;
+        ``io_error`` when it does not answer), ``cycle`` (cell mode: ``item``, ``step``,
+        ``last_error``, …) and ``attention``."""
         snapshot = self.machine.snapshot()
         snapshot.update(describe(self.cell))
         snapshot.update(self.cell.motion_status())
+        if self.cell.devices is not None:
+            try:
+                snapshot["inputs"] = self.cell.read_io().get("inputs")
+            except Exception as err:  # a silent coupler never hides the status (the attention list names it)
+                snapshot["inputs"], snapshot["io_error"] = None, str(err)
         cycle = self.cell.cycle_status()
         if cycle is not None:
             snapshot["cycle"] = cycle
@@ -161,6 +170,12 @@ class ApiController:
         axis, step, frame = args.get("axis"), float(args.get("step")), args.get("frame", "world")
         return self._motion(f"jog {axis} {step:+g} in {frame}",
                             lambda done: self.cell.step_cartesian(axis, step, frame, done))
+
+    def teach(self, name: str) -> dict[str, Any]:
+        """The arm's current posture stored as ``name`` (the cell's site file); the reply's
+        ``taught`` (posture, old, new, site_file) goes into the audit record too."""
+        taught = self.cell.teach(name)
+        return {"serial": self._immediate(f"teach {name}"), "taught": taught}
 
     def force_output(self, name: str, on: bool) -> int:
         self.cell.force_output(name, bool(on))

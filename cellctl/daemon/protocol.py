@@ -159,6 +159,13 @@ class ExchangeBoxesRequest(_Request):
     note: Annotated[str, Field(min_length=1, max_length=MAX_NOTE_CHARS)]
 
 
+class TeachRequest(_Request):
+    """Store the arm's current posture under ``name`` in the site file (cellctl.config.taught)."""
+
+    cmd: Literal["teach"]
+    name: Annotated[str, Field(pattern=NAME_PATTERN)]
+
+
 class ForceOutputRequest(_Request):
     cmd: Literal["force_output"]
     name: Annotated[str, Field(pattern=NAME_PATTERN)]
@@ -182,6 +189,7 @@ Request = Annotated[
         ForceOutputRequest,
         ResolveItemRequest,
         ExchangeBoxesRequest,
+        TeachRequest,
     ],
     Field(discriminator="cmd"),
 ]

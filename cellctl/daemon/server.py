@@ -353,6 +353,8 @@ class ControlServer:
             status["storage"] = self.storage.status()
             status["attention"] = [*self.storage.attention(), *status.get("attention", [])]
         if changes:
+            if "taught" in result:
+                command = {**command, **result["taught"]}
             try:
                 self.audit.record(command=command, outcome="accepted", serial=result.get("serial"),
                                   uid=caller.uid, user=caller.user, pid=caller.pid)
@@ -398,6 +400,8 @@ class ControlServer:
             serial = c.resolve_item(request.item, request.outcome, request.note)
         elif cmd == "exchange_boxes":
             serial = c.exchange_boxes(request.note)
+        elif cmd == "teach":  # the reply and the audit record carry the old and the new posture
+            return c.teach(request.name)
         else:  # pragma: no cover - the union has no other members
             raise RequestError(f"unknown cmd {cmd!r}")
         return {"serial": serial, "accepted": True}

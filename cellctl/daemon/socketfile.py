@@ -132,6 +132,18 @@ def bind_unix_socket(path: str | Path, group: str | None, *, backlog: int = 128)
                 gid = grp.getgrnam(group).gr_gid
             except KeyError:
                 gid = None
+                from cellctl.logs import get_logger
+
+                # Only the daemon's own user (and root) can connect: nobody in the groups can.
+                owner = _owner(os.geteuid())
+                try:
+                    own_group = grp.getgrgid(os.getegid()).gr_name
+                except KeyError:
+                    own_group = f"gid {os.getegid()}"
+                get_logger("daemon.socket").warning(
+                    "socket group does not exist", socket=str(path), group=group,
+                    consequence=f"the socket stays group {own_group}, mode 0660: only "
+                                f"{owner} and root can connect; create the group (groupadd {group}, docs/install.md)")
         try:
             if gid is not None:
                 os.chown(staged, -1, gid, follow_symlinks=False)
