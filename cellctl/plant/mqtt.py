@@ -233,6 +233,7 @@ class Publisher:
     # -- the drain thread ------------------------------------------------------
 
     def _run(self) -> None:
+        failing = ""
         while not self._stop.wait(self.poll_s):
             try:
                 self._flush_acks()
@@ -240,9 +241,18 @@ class Publisher:
                     self._send_pending()
                     self._send_tags()
             except KNOWN_ERRORS as err:  # a ledger that cannot be read now: say so, try again
-                self._set_problem(f"outbox: {err}")
+                failing = f"outbox: {err}"
+                self._set_problem(failing)
+                continue
             except Exception as err:  # noqa: BLE001 -- the cell must never lose its link thread
-                self._set_problem(f"mqtt publisher: {type(err).__name__}: {err}")
+                failing = f"mqtt publisher: {type(err).__name__}: {err}"
+                self._set_problem(failing)
+                continue
+            if failing:  # the round passed again: the problem is over
+                with self._problem_lock:
+                    if self._problem == failing:
+                        self._problem = ""
+                failing = ""
 
     def _flush_acks(self) -> None:
         seqs = []

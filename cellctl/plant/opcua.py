@@ -254,7 +254,8 @@ class PackMLServer:
 
     async def _update(self) -> None:
         ua = self._ua.ua
-        tags = self._tags()
+        # In a worker thread: the cell's status() takes the cell's locks, the loop serves clients meanwhile.
+        tags = await asyncio.get_running_loop().run_in_executor(None, self._tags)
         base, machine, execute = state_path(tags["state_current"])
         now = datetime.now(timezone.utc)
         values: dict[str, Any] = {

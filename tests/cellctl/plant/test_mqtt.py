@@ -214,3 +214,19 @@ def test_sigkill_while_publishing_loses_nothing_after_restart(broker, tmp_path):
     unique = list({e["id"]: e for e in events}.values())
     assert [(e["event"], e["item"]) for e in unique] == expected
     assert [e["seq"] for e in unique] == list(range(1, len(expected) + 1))
+
+
+def test_a_status_that_cannot_be_read_is_said_and_then_forgotten(broker, cell_ledger):
+    failing = {"now": True}
+
+    def tags():
+        if failing["now"]:
+            raise RuntimeError("cell status unreadable")
+        return cell_tags({"state": "Idle", "state_current": 4}, {})
+
+    with Publisher(_settings(broker), Outbox(cell_ledger), tags=tags) as publisher:
+        assert _wait(lambda: "cell status unreadable" in publisher.status["message"])
+        failing["now"] = False
+        assert _wait(lambda: publisher.status["message"] == "")
+        cell_ledger.add_item("still sent")
+        assert _wait(lambda: Outbox(cell_ledger).fill().waiting == 0)
