@@ -217,7 +217,8 @@ class Publisher:
         self._set_problem("")
 
     def _on_connect_fail(self, _client: Any, _userdata: Any) -> None:
-        self._set_problem(f"broker {self.settings.url} unreachable; retrying (backoff up to "
+        tls = " or its TLS certificate not trusted (mqtt.tls.ca_file)" if self.settings.tls_enabled else ""
+        self._set_problem(f"broker {self.settings.url} unreachable{tls}; retrying (backoff up to "
                           f"{self.reconnect_max_s:g} s); events wait in the outbox")
 
     def _on_disconnect(self, _client: Any, _userdata: Any, _flags: Any, reason_code: Any, _properties: Any) -> None:

@@ -32,14 +32,16 @@ class Mosquitto:
     """One broker process; :meth:`stop` and :meth:`start` again keep its port,
     its persistence file (retained messages, queued QoS 1 messages) and its users."""
 
-    def __init__(self, folder: Path, *, users: dict[str, str] | None = None) -> None:
+    def __init__(self, folder: Path, *, users: dict[str, str] | None = None, tls: "Certificates | None" = None) -> None:
         self.folder = folder
         self.port = free_port()
-        self.url = f"mqtt://127.0.0.1:{self.port}"
+        self.url = f"{'mqtts' if tls else 'mqtt'}://127.0.0.1:{self.port}"
         self.process: subprocess.Popen | None = None
         # As root mosquitto would switch to the user "mosquitto", who cannot read the test's folder.
         lines = [f"user {pwd.getpwuid(os.getuid()).pw_name}", f"listener {self.port} 127.0.0.1", "persistence true", f"persistence_location {folder}/",
                  f"log_dest file {folder}/mosquitto.log", "log_type all"]
+        if tls is not None:
+            lines += [f"cafile {tls.ca}", f"certfile {tls.cert}", f"keyfile {tls.key}"]
         if users:
             passwords = folder / "passwords"
             passwords.touch()
@@ -72,6 +74,25 @@ class Mosquitto:
             self.process.wait(timeout=10)
             self.process.stderr.close()
             self.process = None
+
+
+class Certificates:
+    """A throw-away CA and a server certificate for 127.0.0.1 signed by it (openssl)."""
+
+    def __init__(self, folder: Path, name: str = "ca") -> None:
+        self.ca, self.cert, self.key = folder / f"{name}.pem", folder / "server.pem", folder / "server.key"
+        ca_key, csr = folder / f"{name}.key", folder / "server.csr"
+        san = folder / "san.ext"
+        san.write_text("subjectAltName=IP:127.0.0.1\n")
+        for command in (
+            ["req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "2", "-subj", f"/CN=test {name}",
+             "-keyout", str(ca_key), "-out", str(self.ca)],
+            ["req", "-newkey", "rsa:2048", "-nodes", "-subj", "/CN=127.0.0.1", "-keyout", str(self.key),
+             "-out", str(csr)],
+            ["x509", "-req", "-in", str(csr), "-CA", str(self.ca), "-CAkey", str(ca_key), "-CAcreateserial",
+             "-days", "2", "-extfile", str(san), "-out", str(self.cert)],
+        ):
+            subprocess.run(["openssl", *command], check=True, capture_output=True, timeout=60)
 
 
 @pytest.fixture

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -230,3 +231,25 @@ def test_a_status_that_cannot_be_read_is_said_and_then_forgotten(broker, cell_le
         assert _wait(lambda: publisher.status["message"] == "")
         cell_ledger.add_item("still sent")
         assert _wait(lambda: Outbox(cell_ledger).fill().waiting == 0)
+
+
+@pytest.mark.skipif(not shutil.which("openssl"), reason="needs openssl for the test certificates")
+def test_tls_to_a_broker_signed_by_the_configured_ca_and_a_wrong_ca_said(cell_ledger, tmp_path):
+    from .conftest import Certificates
+
+    folder = tmp_path / "tls"
+    folder.mkdir()
+    certificates = Certificates(folder)
+    stranger = Certificates(tmp_path, name="other-ca")  # a CA that did not sign the broker
+    secured = Mosquitto(folder, tls=certificates).start()
+    try:
+        outbox = Outbox(cell_ledger)
+        cell_ledger.add_item("over tls")
+        with Publisher(_settings(secured, tls={"ca_file": stranger.ca}), outbox) as publisher:
+            assert _wait(lambda: "TLS certificate not trusted" in publisher.status["message"], timeout_s=10)
+            assert outbox.fill().waiting == 1
+        with Publisher(_settings(secured, tls={"ca_file": certificates.ca}), outbox) as publisher:
+            assert _wait(lambda: outbox.fill().waiting == 0)
+            assert publisher.status["connected"] and secured.url.startswith("mqtts://")
+    finally:
+        secured.stop()
