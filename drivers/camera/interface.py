@@ -42,7 +42,7 @@ from drivers.camera.frames import (
     is_black,
 )
 from drivers.camera.worker import CallWorker
-from drivers.errors import DriverError, NotConnectedError
+from drivers.errors import DriverError, InvalidArgumentError, NotConnectedError
 from drivers.logs import get_logger
 
 T = TypeVar("T")
@@ -167,7 +167,7 @@ class Camera(ABC):
     def set_exposure(self, exposure_s: float) -> None:
         """Set the exposure time in seconds (backends that support it)."""
         if not (exposure_s > 0 and np.isfinite(exposure_s)):
-            raise DriverError(f"exposure_s must be a positive number of seconds, got {exposure_s}", device=self.name)
+            raise InvalidArgumentError(f"exposure_s must be a positive number of seconds, got {exposure_s}", device=self.name)
         self._ensure_connected()
         self._call(lambda: self._set_exposure(exposure_s), self.timeout_s, "set exposure")
 

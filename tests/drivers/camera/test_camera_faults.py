@@ -11,7 +11,14 @@ from contextlib import contextmanager
 import numpy as np
 import pytest
 
-from drivers.errors import DeviceFaultError, DriverError, DriverTimeoutError, NotConnectedError, ProtocolError
+from drivers.errors import (
+    DeviceFaultError,
+    DriverError,
+    DriverTimeoutError,
+    InvalidArgumentError,
+    NotConnectedError,
+    ProtocolError,
+)
 from drivers.camera import BlackFrameError, Camera, FrozenFrameError, RawFrame, StereoPair
 from drivers.registry import resolve
 
@@ -271,3 +278,12 @@ def test_sim_camera_silent_server_times_out():
         with pytest.raises(DriverTimeoutError, match="0.2 s"):
             camera.connect()
         assert time.monotonic() - start < 1.5
+
+
+def test_an_impossible_exposure_is_refused_before_the_camera_is_asked():
+    with Scripted() as camera:
+        for bad in (0.0, -0.01, float("nan"), float("inf")):
+            with pytest.raises(InvalidArgumentError, match="exposure_s must be a positive number of seconds"):
+                camera.set_exposure(bad)
+        with pytest.raises(DriverError, match="cannot set its exposure"):  # a valid one reaches the backend
+            camera.set_exposure(0.01)
