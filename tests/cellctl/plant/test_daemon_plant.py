@@ -83,3 +83,33 @@ def test_a_bad_plant_section_stops_the_daemon_with_one_line(tmp_path, socket_fol
                           timeout=60)
     assert done.returncode == 2
     assert done.stderr.strip().splitlines() == [f"cellctl: error: {line.format(path=path)}"]
+
+
+def test_state_events_survive_a_broker_away_and_a_sigkilled_daemon(broker, tmp_path, socket_folder):
+    import signal
+    import sqlite3
+
+    peer = Subscriber(broker, "cellctl/+/+/events", tmp_path / "sub.txt")
+    time.sleep(0.3)
+    config = cell_file(tmp_path, mqtt={"url": broker.url, "site": "hall-2", "cell": "cell-4"})
+    broker.stop()
+    first = Daemon(tmp_path, socket_folder, config=config, start_timeout_s=90)
+    try:
+        assert first.cli("reset", "--json").returncode == 0
+        assert cli_json(first.cli("status", "--json"))["state"] == "Idle"
+    finally:
+        first.stop(sig=signal.SIGKILL)
+    with sqlite3.connect(f"file:{tmp_path / 'ledger.sqlite'}?mode=ro", uri=True) as raw:
+        waiting = [row[0] for row in raw.execute("SELECT event_id FROM outbox ORDER BY seq")]
+    assert len(waiting) >= 2  # Stopped -> Resetting -> Idle, never sent
+    broker.start()
+    (tmp_path / "notify.sock").unlink()  # the listener's of the first daemon
+    second = Daemon(tmp_path, socket_folder, config=config, start_timeout_s=90)
+    try:
+        events = peer.wait_for(lambda e: set(waiting) <= {x["id"] for x in e}, timeout_s=30)
+    finally:
+        assert second.stop() == 0
+        peer.close()
+    unique = list({e["id"]: e for e in events}.values())
+    assert [e["id"] for e in unique][:len(waiting)] == waiting  # the first daemon's, first, in order, once
+    assert [(e["from"], e["to"]) for e in unique[:2]] == [("Stopped", "Resetting"), ("Resetting", "Idle")]
