@@ -58,7 +58,7 @@ def is_frame_line(line: str) -> bool:
 
     python-can's parser also takes lines like ``t1238AB`` (8 bytes announced,
     1 given), ``t 120`` (``int()`` skips blanks) and CAN FD lines; on this bus
-    those are garbage (found by tests/fuzz/test_slcan.py).
+    those are garbage.
 
     >>> is_frame_line("t58184B41600037020000\\r"), is_frame_line("t1238AB\\r"), is_frame_line("r7FF0\\r")
     (True, False, True)

@@ -55,9 +55,10 @@ def _deg(value: float) -> float:
     return math.radians(value)
 
 
-# PA-10-7C joint ranges and speeds: the same defaults as the arm's
-# configuration (cellctl/kinematics/config.py, rated speeds still to confirm
-# with the manual); gear ratios of its harmonic drives rounded.  Node-ids 1-7
+# PA-10-7C joint ranges and speeds: the drivers' built-in defaults, which must
+# equal the cell's arm file (config/arm.yaml, the one place for them; a test
+# checks it and the cell config derives or checks the servo section against
+# it at load); gear ratios of its harmonic drives rounded.  Node-ids 1-7
 # in the order S1 ... W2.
 _LIMIT_DEG = (177.0, 94.0, 174.0, 137.0, 255.0, 165.0, 255.0)
 _SPEED_RAD_S = (1.0, 1.0, 1.0, 2.0, 2.0, 2 * math.pi, 2 * math.pi)

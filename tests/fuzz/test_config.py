@@ -160,7 +160,7 @@ def test_a_mutated_camera_file_loads_or_names_the_problem(workdir, text):
 
 @fuzz_settings(100)
 @given(text_mutations(CELL_TEXT) | value_mutations(CELL_TEXT))
-@example("? '\n\n  '\n: arm.yaml\n")  # a key with line breaks: a two-line error (long run 5)
+@example("? '\n\n  '\n: arm.yaml\n")  # a key with line breaks: still a one-line error
 def test_a_mutated_cell_file_loads_or_names_the_problem(workdir, text):
     path = workdir / "cell.yaml"
     path.write_text(text)

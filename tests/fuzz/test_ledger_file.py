@@ -130,7 +130,7 @@ def _with_sql(statement: str) -> bytes:
 
 def _with_broken_schema() -> bytes:
     """The items table's SQL with an unterminated quote and a byte that is not UTF-8:
-    SQLite's error message then does not decode (UnicodeDecodeError, third long run)."""
+    SQLite's error message then does not decode (UnicodeDecodeError)."""
     with tempfile.TemporaryDirectory() as folder:
         path = Path(folder) / "l.sqlite3"
         path.write_bytes(VALID)
@@ -148,7 +148,7 @@ def _with_broken_schema() -> bytes:
 @given(damaged())
 @example(VALID[:60] + (-3).to_bytes(4, "big", signed=True) + VALID[64:])  # user_version -3: MIGRATIONS[-3] IndexError
 @example(_with_broken_schema())
-# A damaged ledger from the fourth long run (2.4 kB gzipped): the item key index no longer
+# A damaged ledger (2.4 kB gzipped) whose item key index no longer
 # finds an id of the table scan; items() raised ItemTransitionError("unknown item").
 @example(gzip.decompress((Path(__file__).parent / "regressions" / "ledger-index-mismatch.sqlite3.gz").read_bytes()))
 @example(VALID[:100])  # only the header

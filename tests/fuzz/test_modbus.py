@@ -230,8 +230,8 @@ def test_mutated_replies_are_values_or_driver_errors(wire, operation, count, reg
             return bytes(out)
 
         peer.mutate = (whole_frame, change)
-    # An unmutated reply must come back: give it time on a loaded machine (the
-    # long run saw a 50 ms RTU timeout); mutated ones keep the short timeout.
+    # An unmutated reply must come back: give it time on a loaded machine (an RTU
+    # reply can take 50 ms there); mutated ones keep the short timeout.
     link.timeout_s = 1.0 if mutation is None else TIMEOUT_S
     t0 = time.monotonic()
     try:

@@ -113,7 +113,7 @@ def _drain(fd: int) -> bytes:
 
 @fuzz_settings(150, deadline_ms=None)
 @given(st.lists(frames, max_size=3), st.lists(any_lines, max_size=4))
-@example([], ["O\n"])  # 'O' once LF is dropped: a command, not garbage (a test bug the long run found)
+@example([], ["O\n"])  # 'O' once LF is dropped: a command, not garbage
 def test_adapter_forwards_good_frames_and_answers_bel_to_garbage(adapter, good, garbage):
     port, fd = adapter
     port.is_open = True

@@ -167,7 +167,7 @@ def test_a_reply_with_too_few_registers_is_a_protocol_error(conveyor, monkeypatc
 
 def test_a_device_failure_on_the_edge_counters_is_not_taken_for_a_missing_register(conveyor, plant):
     # Exception 4 (SERVER DEVICE FAILURE) is the drive failing, not a map without counters:
-    # no advice to switch the counters off (the first soak after they came said so, wrongly).
+    # no advice to switch the counters off.
     plant.faults.inject("modbus_exception", target="conveyor", code=4)
     err, _ = _timed(lambda: conveyor.wait_photo_eye("entry", timeout_s=0.5))
     plant.faults.clear("modbus_exception")
