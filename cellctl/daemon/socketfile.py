@@ -143,7 +143,8 @@ def bind_unix_socket(path: str | Path, group: str | None, *, backlog: int = 128)
                 get_logger("daemon.socket").warning(
                     "socket group does not exist", socket=str(path), group=group,
                     consequence=f"the socket stays group {own_group}, mode 0660: only "
-                                f"{owner} and root can connect; create the group (groupadd {group}, docs/install.md)")
+                                f"{'root' if owner == 'root' else owner + ' and root'} can connect; create the "
+                                f"group (groupadd {group}, docs/install.md)")
         try:
             if gid is not None:
                 os.chown(staged, -1, gid, follow_symlinks=False)
