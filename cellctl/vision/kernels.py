@@ -91,7 +91,7 @@ def hue_votes(T, points, intrinsics, width, height, code, inner_offset, inner_ta
     return total, matched
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=True)
 def colour_ncc(T, points, intrinsics, blurred, colours, min_weight, noise_variance):
     """Per pose for one camera: the mean over B, G, R of the weighted NCC of
     model colours and image colours, times the fraction of dots in view (M,).
