@@ -35,10 +35,13 @@ def ensure() -> tuple[Path, Path] | str:
     with open(FOLDER / ".lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)  # one fetch when several runs start at once
         if not (nodeset.is_file() and (modules / "node-opcua").is_dir()):
+            # Bounded retries: an offline host skips these tests within a minute instead of hanging.
             done = subprocess.run(["npm", "install", "--prefix", str(FOLDER), "--no-audit", "--no-fund",
-                                   "--no-save", *PACKAGES], capture_output=True, text=True, timeout=900)
+                                   "--no-save", "--fetch-retries=1", "--fetch-timeout=30000", *PACKAGES],
+                                  capture_output=True, text=True, timeout=600)
             if done.returncode != 0:
-                return f"npm install {' '.join(PACKAGES)} failed: {done.stderr.strip().splitlines()[-1:]}"
+                last = (done.stderr.strip().splitlines() or ["no message"])[-1]
+                return f"npm install {' '.join(PACKAGES)} failed: {last}"
     if not nodeset.is_file():
         return f"{nodeset}: not in node-opcua-nodesets"
     return nodeset, modules
