@@ -36,9 +36,12 @@ def ensure() -> tuple[Path, Path] | str:
         fcntl.flock(lock, fcntl.LOCK_EX)  # one fetch when several runs start at once
         if not (nodeset.is_file() and (modules / "node-opcua").is_dir()):
             # Bounded retries: an offline host skips these tests within a minute instead of hanging.
-            done = subprocess.run(["npm", "install", "--prefix", str(FOLDER), "--no-audit", "--no-fund",
-                                   "--no-save", "--fetch-retries=1", "--fetch-timeout=30000", *PACKAGES],
-                                  capture_output=True, text=True, timeout=600)
+            try:
+                done = subprocess.run(["npm", "install", "--prefix", str(FOLDER), "--no-audit", "--no-fund",
+                                       "--no-save", "--fetch-retries=1", "--fetch-timeout=30000", *PACKAGES],
+                                      capture_output=True, text=True, timeout=600)
+            except subprocess.TimeoutExpired:
+                return f"npm install {' '.join(PACKAGES)} took over 600 s"
             if done.returncode != 0:
                 last = (done.stderr.strip().splitlines() or ["no message"])[-1]
                 return f"npm install {' '.join(PACKAGES)} failed: {last}"
