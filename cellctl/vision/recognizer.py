@@ -2,25 +2,34 @@
 
 Pipeline (``Recognizer.recognize``):
 
-1. preprocess each image once (hue codes, background flags, blurred colour);
-2. GA over φ = (x, y, z, θ) (or 6-DOF with a quaternion) maximising Eq. 5 on
-   a subsample of the dots (``ga_inner``/``ga_outer``) — the paper's search;
-3. refinement of (x, y, z, θ, scale) on the smooth photometric score with more
-   dots (:mod:`cellctl.vision.refine`) — fixes z and the thickness scale.  The
-   GA's answer and its best other starts (turns by 90/180/270°, other
-   individuals) are refined coarsely on NCC − weight · outline chamfer (the
-   irregular outline tells a plain cloth from its turn by 180°), the best
-   one finely on the NCC;
-4. the ``found`` decision on the final pose with *all* dots:
-   F / F_max (Eq. 5 normalised by every dot voting its best), the fraction of
-   S_in dots that match (Eq. 6 case A) in the *worse* of the two cameras, and
-   the photometric NCC, NCC + F/F_max, and the outline chamfer.  All must
-   pass: an empty belt fails the first two, another item fails the NCC, the
-   sum or the chamfer (see FoundCriterion).  When the first fit is poor
-   (chamfer > 3 px or NCC < 0.85) a second, independent GA run is made and
-   the better fit kept (``attempts`` = 2).
+1. rectify each image at half size (one ``cv2.remap``: undistorted, so dots
+   project by the pinhole model) and preprocess it once (hue codes, blurred
+   colour, the belt/not-belt boundary's distance map, the sensor noise);
+2. candidate regions: every non-belt blob of the left image paired with every
+   one of the right, triangulated and ranked by how well their areas match the
+   model's (:meth:`Recognizer.candidate_regions`).  Each is searched in turn,
+   the most plausible first, until one holds this item: a neighbour larger
+   than the item, or two items merged into one blob, cannot hide it;
+3. per region, the GA over φ = (x, y, z, θ) (or 6-DOF with a quaternion) in a
+   box around it, a quarter of the first generation seeded there, maximising
+   Eq. 5 on a subsample of the dots — the paper's search;
+4. refinement of (x, y, z, θ, scale) — plus the two tilts in the 6-DOF pose
+   space — on the smooth photometric score with more dots
+   (:mod:`cellctl.vision.refine`): the GA's answer and its best other starts
+   coarsely on NCC − weight · outline chamfer, the winner against its own
+   turn by 180° (judged mostly by the outline: an oblong, nearly symmetric
+   print), the best one finely on the NCC;
+5. the ``found`` decision on the final pose with *all* dots: F / F_max
+   (Eq. 5 normalised by every dot voting its best), the fraction of S_in dots
+   that match (Eq. 6 case A) in the *worse* of the two cameras, the
+   photometric NCC corrected for the image's sensor noise, NCC + F/F_max, and
+   the outline chamfer.  All must pass: an empty belt fails the first two,
+   another item fails the NCC, the sum or the chamfer (see FoundCriterion).
+   When nothing was found and the colours fit poorly, or the outline fits
+   poorly, one more GA run over the whole box is made and the better fit kept.
 
 ``z_mm`` is the distance from Σ_H to the item's top surface (Σ_M's origin).
+``stage_ms`` splits ``elapsed_ms`` by stage.
 """
 
 from __future__ import annotations
