@@ -135,11 +135,16 @@ class Outbox:
         """Start writing events, refusing item events once ``limit`` wait."""
         if not isinstance(limit, int) or isinstance(limit, bool) or limit < 1:
             raise LedgerError(f"outbox limit must be a positive integer, got {limit!r}")
+        if self.fill().limit == limit:
+            return  # no write: a daemon's start adds none to the ledger's life
         with self._file.write() as cur:
             cur.execute("INSERT OR REPLACE INTO meta(key, value) VALUES ('outbox_limit', ?)", (str(limit),))
 
     def disable(self) -> None:
-        """Stop writing events (a cell without a broker); waiting ones stay."""
+        """Stop writing events (a cell without a broker); waiting ones stay.  No write
+        when already disabled (every start of a daemon without a broker calls it)."""
+        if not self.fill().enabled:
+            return
         with self._file.write() as cur:
             cur.execute("DELETE FROM meta WHERE key = 'outbox_limit'")
 

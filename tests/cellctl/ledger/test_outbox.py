@@ -177,3 +177,31 @@ def test_sigkill_at_the_placing_commit_keeps_record_and_event_together(tmp_path,
         events = _events(box)
         assert events[0] == ("recorded", "shirt-9")
         assert events[1:] == ([("placed", "shirt-9")] if when == "after" else [("flagged", "shirt-9")])
+
+
+def test_enabling_or_disabling_again_writes_nothing(ledger):
+    from cellctl.ledger.database import observe_writes
+
+    class Count:
+        writes = 0
+
+        def begun(self):
+            Count.writes += 1
+
+        def committing(self, token):
+            pass
+
+        def committed(self, token):
+            pass
+
+    box = Outbox(ledger)
+    previous = observe_writes(Count())
+    try:
+        box.disable()  # a new ledger: disabled already
+        box.enable(limit=5)
+        box.enable(limit=5)
+        box.disable()
+        box.disable()
+    finally:
+        observe_writes(previous)
+    assert Count.writes == 2
