@@ -21,6 +21,12 @@ The error is the estimate minus the exact pose of Σ_M in Σ_H
 (``sim_backends.scene.truth``).  Per item and condition one negative pair is
 added (alternately another cloth in the same place, and the empty belt) to
 count false accepts.  Timing goals are reported, never asserted.
+
+Beside that light grid, ``--conditions`` adds what a real cell adds, each its
+own condition (``CONDITIONS``: 50 and 2000 lx, calibration error, an in-plane
+warp, a 4° hand tilt, a neighbour 15 mm beside, motion blur + JPEG), with
+``--condition-trials`` true pairs per item plus one negative; the calibration
+condition is set beside what the calibration error alone implies.
 """
 
 from __future__ import annotations
@@ -212,6 +218,38 @@ def perturbed_cameras(cameras, rng: np.random.Generator):
         T[:3, 3] += shift * direction / np.linalg.norm(direction)
         update[side] = cfg.model_copy(update={"K": K.tolist(), "T_hand_cam": T.tolist()})
     return cameras.model_copy(update=update)
+
+
+def calibration_implied_bound(cameras, trials: int = 200, seed: int = 0) -> np.ndarray:
+    """|mean| + 3σ (x, y, z, θ) of what the calibration errors of
+    :func:`perturbed_cameras` alone do to a pose: a flat 150 mm grid of points
+    at a random pick pose is projected with the true cameras, and the pose
+    (and model scale, as the recognizer fits it) that best reprojects them
+    through the perturbed cameras is solved for (least squares).  A perfect
+    recognizer given that calibration reports this."""
+    from scipy.optimize import least_squares
+
+    from cellctl.vision.refine import scaled_matrices
+
+    true = [PinholeCamera.from_config(cameras.left), PinholeCamera.from_config(cameras.right)]
+    grid = np.mgrid[-75:76:15, -75:76:15].reshape(2, -1).T
+    points = np.column_stack([grid, np.zeros(len(grid))]).astype(np.float64)
+    errors = []
+    for trial in range(trials):
+        rng = np.random.default_rng([seed, 99, trial])
+        pose = np.array([rng.uniform(-30, 30), rng.uniform(-30, 30), rng.uniform(665, 700), rng.uniform(-180, 180)])
+        T = scaled_matrices(np.array([[*pose, 1.0]]), np.array([pose[2]]))[0]
+        seen = [c.project(points, np.linalg.inv(c.T_hand_cam) @ T)[0][0] for c in true]
+        given = perturbed_cameras(cameras, rng)
+        wrong = [PinholeCamera.from_config(given.left), PinholeCamera.from_config(given.right)]
+
+        def residual(v):
+            Tv = scaled_matrices(np.array([v]), np.array([v[2]]))[0]
+            return np.concatenate([(c.project(points, np.linalg.inv(c.T_hand_cam) @ Tv)[0][0] - uv).ravel()
+                                   for c, uv in zip(wrong, seen)])
+
+        errors.append(least_squares(residual, np.array([*pose, 1.0])).x[:4] - pose)
+    return stats(np.array(errors))[2]
 
 
 def neighbour_beside(target: PlacedItem, neighbour, rng: np.random.Generator, gap_mm: float = 15.0) -> PlacedItem:
@@ -464,14 +502,15 @@ def summarise(outcomes: list[Outcome], info: dict, args, wall_s: float) -> str:
               f"{fmt(float(np.median(builds_ms)), 0)} ms.  Times are wall clock on a machine shared "
               "with other jobs, single process.",
               "- (a) is the recognizer's GA with refinement off and its first generation random (the paper's "
-              "search: 60 individuals, 4 × 12 bits, Eqs. 5–7); (b) seeds a quarter of its first generation at "
-              "the stereo-triangulated non-belt blob, then refines; (c) gets the GA's evaluation budget (60 × 80) "
+              "search: 60 individuals, 4 × 12 bits, Eqs. 5–7); (b) searches each stereo-triangulated non-belt "
+              "blob pair in turn (the best area match first) in its own GA box, a quarter of the first generation "
+              "seeded there, then refines (images rectified at half size); (c) gets the GA's evaluation budget (60 × 80) "
               "and its box, started at the box centre; (d) uses the model photo's metric scale at the "
               "nominal 20 mm thickness, so its z inherits the ≤ 5 % scale error (no stereo).",
               "- σ of a cell with n < 10 pairs is a rough figure; the pooled tables are the ones to trust.",
               "- The scenes (`sim_backends/scene`): cloths as textured slabs with a wobbly outline, darker side "
               "walls and a soft shadow; OpenCV 5-coefficient distortion; fixed exposure (white ≈ 30 DN at 100 lx, "
-              "clipping above ~850 lx), shot and read noise; both lamps 5000 K, LED ~22 % bluer relative to red "
+              "clipping above ~850 lx), shot and read noise in every channel; both lamps 5000 K, LED ~22 % bluer relative to red "
               "under the camera's fixed white balance; glints of the lamps mirrored in the wrinkled bag, traced "
               "per camera."] + [f"- {note}" for note in args.note] + [""]
     return "\n".join(lines)
@@ -504,6 +543,12 @@ def cell_conditions(rows: list[Outcome], args) -> list[str]:
                          f"{false_accepts} / {len(here) - len(true)} | {gross(here)} | "
                          + " | ".join(fmt(v) for v in bound) + f" | {fmt(float(np.median(ms)), 0)} | "
                          + ("✔" if ok else "✘") + " |")
+    if any(o.condition == "calibration" for o in rows):
+        implied = calibration_implied_bound(load_cameras(args.cameras))
+        lines += ["", "The calibration error alone, for a perfect recognizer (`calibration_implied_bound`: the pose "
+                  "that best reprojects the true image points through the given cameras, 200 draws): |mean|+3σ "
+                  + " / ".join(fmt(v) for v in implied) + " (x, y, z mm, θ °). The recognizer reports poses in the "
+                  "calibration it is given; what it adds on that condition is its usual error."]
     return lines + [""]
 
 
