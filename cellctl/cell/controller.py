@@ -26,9 +26,10 @@ thread, ``cellctl-acting``), the same in every mode with devices:
 
 * Resetting switches the compressor on, clears conveyor and drive faults and
   enables the drives;
-* Stopping waits for the cycle to reach a safe point (its step ends), stops
-  the belt (confirmed: the drive reports zero speed) and puts the outputs in
-  their safe state, a held item kept held;
+* Stopping (the controlled stop) lets the cycle finish the item in the pads
+  (placed in its box; the cycle parks the arm at the observation pose), waits
+  for it to rest, stops the belt (confirmed: the drive reports zero speed) and
+  puts the outputs in their safe state; a manual motion is aborted;
 * Aborting quick-stops the drives and stops the belt, valves untouched (a
   held item stays held).  Aborted is reached only when both are confirmed;
   until then the machine stays in Aborting with the reason
@@ -804,7 +805,11 @@ class CellController:
             self.last_stop = transition
             if transition.source == "cycle" and self.worker is not None:
                 self._cycle_error_seen = (transition.reason, self.worker.items_done)
-            if transition.to_state in (State.ABORTING, State.STOPPING) and self.motion is not None:
+            # Abort quick-stops whatever streams; Stopping ends only a manual motion (the
+            # cycle's own move of the item in the pads runs to its box, see _on_stopping).
+            stop_motion = transition.to_state is State.ABORTING or (
+                transition.to_state is State.STOPPING and self.motion is not None and self.motion.active())
+            if stop_motion and self.motion is not None:
                 try:
                     self.motion.abort()
                 except Exception as err:
@@ -880,8 +885,11 @@ class CellController:
 
 
 def _link_motion(config: CellConfig | None, link: Any) -> LinkMotion:
+    from cellctl.cell.manual import home_posture_deg
     from cellctl.kinematics.ik import Pa10Kinematics
     from cellctl.motion.workspace import Workspace
 
     kin = Pa10Kinematics(config.arm_config())
-    return LinkMotion(link, kin, Workspace(kin))
+    workspace = Workspace(kin)
+    return LinkMotion(link, kin, workspace, home_posture_deg=home_posture_deg(config.cycle, kin, workspace),
+                      home_speed_fraction=config.cycle.home_speed_fraction)

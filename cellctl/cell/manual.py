@@ -5,8 +5,13 @@
 * :class:`LinkMotion` -- on the motion layer
   (:class:`~cellctl.motion.homing.HomingSequencer`,
   :class:`~cellctl.motion.jog.Jogger`) and a connected servo link.
-* :class:`DryRunMotion` -- without devices: homing is instantaneous, steps
-  move a joint table.
+* :class:`DryRunMotion` -- without devices: homing is instantaneous (the
+  joints take the home posture), steps move a joint table.
+
+Homing ends in the cell's home posture (``cycle.home_joints_deg``, by default
+the taught observation posture; :func:`home_posture_deg` checks it against
+the joint limits and the safe volume at start-up): each group of joints goes
+there as soon as it is referenced (:class:`~cellctl.motion.homing.HomingSequencer`).
 
 Rules of :class:`LinkMotion`:
 
@@ -75,6 +80,7 @@ class ManualMotion(Protocol):
     def step_cartesian(self, axis: str, step: float, frame: str, done: Done) -> None: ...
     def jog_stop(self) -> None: ...
     def abort(self) -> None: ...
+    def active(self) -> bool: ...
     def status(self) -> dict[str, Any]: ...
     def close(self) -> None: ...
 
@@ -82,14 +88,15 @@ class ManualMotion(Protocol):
 class DryRunMotion:
     """:class:`ManualMotion` without devices: homing is instantaneous, steps move a joint table."""
 
-    def __init__(self, joints: tuple[str, ...]) -> None:
+    def __init__(self, joints: tuple[str, ...], home_posture_deg=None) -> None:
         self._joints_deg = {name: 0.0 for name in joints}
+        self._home_deg = dict(zip(joints, home_posture_deg)) if home_posture_deg is not None else {}
         self._homed = {name: False for name in joints}
         self._jog_speed_deg_s: dict[str, float] = {}
 
     def home(self, joints: list[str] | None, done: Done) -> None:
         for name in [self._joint(j) for j in joints] if joints else list(self._homed):
-            self._joints_deg[name] = 0.0
+            self._joints_deg[name] = self._home_deg.get(name, 0.0)
             self._homed[name] = True
         done(True, "")
 
@@ -111,10 +118,15 @@ class DryRunMotion:
     def abort(self) -> None:
         self._jog_speed_deg_s.clear()
 
+    def active(self) -> bool:
+        return bool(self._jog_speed_deg_s)
+
     def status(self) -> dict[str, Any]:
         return {"homed": dict(self._homed), "joints_deg": dict(self._joints_deg),
                 "motion": "jogging" if self._jog_speed_deg_s else "idle", "motion_detail": "",
-                "motion_error": "", "homing_error": ""}
+                "motion_error": "", "homing_error": "",
+                "homing_joints": {name: "at the home posture" for name, h in self._homed.items() if h},
+                "homing_timeout_s": 1.0}
 
     def close(self) -> None:
         self._jog_speed_deg_s.clear()
@@ -142,12 +154,15 @@ class LinkMotion:
     step and every jog of a fully homed arm is checked against it).
     """
 
-    def __init__(self, link, kin, workspace: Workspace | None = None) -> None:
+    def __init__(self, link, kin, workspace: Workspace | None = None, *, home_posture_deg=None,
+                 home_speed_fraction: float = 0.05) -> None:
         self.link = link
         self.kin = kin
         self.arm = kin.arm
         self.workspace = workspace if workspace is not None else Workspace(kin)
-        self.homing = HomingSequencer(link, self.arm)
+        home = None if home_posture_deg is None else np.radians(np.asarray(home_posture_deg, dtype=float))
+        self.homing = HomingSequencer(link, self.arm, home_posture_rad=home, workspace=self.workspace,
+                                      move_speed_fraction=home_speed_fraction)
         self.jogger = Jogger(link, _real_time_deadman(kin, link), self.workspace, homing=self.homing)
         self._lock = threading.Lock()
         self._worker: threading.Thread | None = None
@@ -159,12 +174,12 @@ class LinkMotion:
         self._homing_error = ""
         self._aborted = threading.Event()
         self._joints_deg = {name: 0.0 for name in self.arm.joint_names}
+        self._jog_number = 0  # continuous jogs started
+        self._jog_ended = ""  # how the last one ended
         self._closed = False
 
     # ------------------------------------------------------------- requests
     def home(self, joints: list[str] | None, done: Done) -> None:
-        self._jog_number = 0  # continuous jogs started
-        self._jog_ended = ""  # how the last one ended
         names = None if joints is None else [self._joint(name) for name in joints]
         what = f"homing {', '.join(names) if names else 'all joints'}"
         with self._lock:
@@ -180,12 +195,12 @@ class LinkMotion:
         what = f"step of {name} by {step:+g} deg"
         with self._lock:
             self._refuse_if_busy(what)
+            self._require_enabled(what)
+            self.jogger.check_step_joint(name, math.radians(step))  # SafetyRangeError, in degrees
             self._aborted.clear()
             self._start_worker("moving", what,
                                lambda: self.jogger.step_joint(name, math.radians(step), timeout_s=STEP_TIMEOUT_S), done)
 
-            self._require_enabled(what)
-            self.jogger.check_step_joint(name, math.radians(step))  # SafetyRangeError, in degrees
     def step_cartesian(self, axis: str, step: float, frame: str, done: Done) -> None:
         _check_cartesian(axis, frame)
         amount = _finite(step, "step")
@@ -199,11 +214,11 @@ class LinkMotion:
             what = f"step along {frame} {axis} by {amount:+g} mm"
         with self._lock:
             self._refuse_if_busy(what)
+            self._require_enabled(what)
             self._aborted.clear()
             self._start_worker("moving", what, lambda: self.jogger.step_cartesian(
                 translation_mm, rotation_rad, frame=frame, timeout_s=STEP_TIMEOUT_S), done)
 
-            self._require_enabled(what)
     def jog_joint(self, joint: str, speed_deg_s: float) -> None:
         """Start or keep alive a continuous jog of ``joint`` (a new speed applies at once)."""
         name = self._joint(joint)
@@ -228,6 +243,8 @@ class LinkMotion:
                 why = self.jogger.stop_reason or "jog stop requested"
                 raise SupervisorError(f"the jog of {name} is stopping ({why}); jog again once the arm is at rest")
             if self._jog_joint is None:
+                self._require_enabled(f"jog of {name}")
+                self.jogger.check_jog_joint(name, fraction)  # at a limit, or out of the safe volume
                 self._aborted.clear()
                 self._error = ""
             try:
@@ -241,8 +258,6 @@ class LinkMotion:
                 self._jog_ended = ""
             self._jog_joint = name
             if detail != self._jog_detail:
-                self._require_enabled(f"jog of {name}")
-                self.jogger.check_jog_joint(name, fraction)  # at a limit, or out of the safe volume
                 (log.warning if "clamped" in detail else log.info)("manual jog", detail=detail)
             self._jog_detail = detail
 
@@ -273,6 +288,11 @@ class LinkMotion:
             log.error("manual motion abort: quick stop failed", error=f"{type(err).__name__}: {err}")
 
     # --------------------------------------------------------------- status
+    def active(self) -> bool:
+        """True while homing, a step or a jog runs (not the cycle's own moves)."""
+        with self._lock:
+            return self._worker_alive() or self._jog_joint is not None
+
     def status(self) -> dict[str, Any]:
         """``homed`` and ``joints_deg`` per joint, ``motion`` (idle | homing | jogging | moving),
         ``motion_detail`` (what runs, in words), ``motion_error`` (the last manual motion's
@@ -281,11 +301,16 @@ class LinkMotion:
             self._reap_jog()
             if self._worker_alive():
                 kind, detail = self._kind, self._running
+                if kind == "homing":
+                    detail = _homing_words(detail, self.homing.status.joints)
             elif self._jog_joint is not None:
                 kind, detail = "jogging", self._jog_detail
             else:
                 kind, detail = "idle", ""
             error, homing_error = self._error, self._homing_error
+            jog = {"number": self._jog_number, "joint": self._jog_joint or "",
+                   "ended": self._jog_ended if self._jog_joint is None else "",
+                   "limit": self.jogger.limit_note}
         states = self.link.states()
         homed = {name: bool(states[name].homed) if name in states else False for name in self.arm.joint_names}
         try:
@@ -295,11 +320,9 @@ class LinkMotion:
         else:
             self._joints_deg = {name: round(math.degrees(float(q)), 4)
                                 for name, q in zip(self.arm.joint_names, positions)}
-            jog = {"number": self._jog_number, "joint": self._jog_joint or "",
-                   "ended": self._jog_ended if self._jog_joint is None else "",
-                   "limit": self.jogger.limit_note}
         return {"homed": homed, "joints_deg": dict(self._joints_deg), "motion": kind,
                 "motion_detail": detail, "motion_error": error, "homing_error": homing_error,
+                "homing_joints": dict(self.homing.status.joints), "homing_timeout_s": self._homing_timeout_s(),
                 "tool_pose": self._tool_pose(), "drives_enabled": _enabled(states), "jog": jog}
 
     def _tool_pose(self) -> dict[str, float] | None:
@@ -341,6 +364,7 @@ class LinkMotion:
         if self._closed:
             raise SupervisorError(f"{what} refused: the motion layer is closing")
         self._kind, self._running = kind, what
+        self._error = ""  # a new motion: the last one's failure no longer holds
         self._worker = threading.Thread(target=self._work, args=(what, body, done),
                                         name="cellctl-manual-motion", daemon=True)
         log.info("manual motion started", motion=what)
@@ -350,7 +374,6 @@ class LinkMotion:
         ok, reason = True, ""
         try:
             body()
-        self._error = ""  # a new motion: the last one's failure no longer holds
             if self._aborted.is_set():
                 ok, reason = False, f"{what} stopped by an abort before its end"
         except (*KNOWN_ERRORS, ValueError) as err:
@@ -377,7 +400,8 @@ class LinkMotion:
         by_group: dict[int, float] = {}
         for joint in self.arm.joints:
             by_group[joint.home_sequence] = max(by_group.get(joint.home_sequence, 0.0), joint.home_timeout_s)
-        return self.homing.enable_timeout_s + sum(by_group.values()) + JOIN_MARGIN_S
+        # Then each group's move to the home posture.
+        return self.homing.enable_timeout_s + sum(by_group.values()) + self.homing.move_timeout_s() + JOIN_MARGIN_S
 
     def _join_timeout_s(self) -> float:
         return max(self._homing_timeout_s(), STEP_TIMEOUT_S) + JOIN_MARGIN_S
@@ -422,21 +446,30 @@ class LinkMotion:
             log.info("manual jog ended", joint=self._jog_joint, reason=reason)
         self._jog_joint, self._jog_detail = None, ""
 
-    def _joint(self, name: str) -> str:
-        if name not in self.arm.joint_names:
-            raise InputError(f"unknown joint {name!r}; joints are {', '.join(self.arm.joint_names)}")
-        return name
-
-
-def _real_time_deadman(kin, link):
-    """``kin`` for the Jogger with the deadman in real seconds.
-
     def _require_enabled(self, what: str) -> None:
         """Refuse ``what`` when a drive is not enabled (after an abort, a stop or at power-up)."""
         off = [name for name, state in self.link.states().items() if state.power_state.name != "OPERATION_ENABLED"]
         if off:
             raise SupervisorError(f"{what} refused: the drives of {', '.join(off)} are not enabled; "
                                   + RESET_HINT)
+
+    def _joint(self, name: str) -> str:
+        if name not in self.arm.joint_names:
+            raise InputError(f"unknown joint {name!r}; joints are {', '.join(self.arm.joint_names)}")
+        return name
+
+
+def _homing_words(what: str, joints: dict[str, str]) -> str:
+    """"homing all joints: S2, E1 at the home posture; S1 searching the home switch; …"."""
+    by_step: dict[str, list[str]] = {}
+    for name, step in joints.items():
+        by_step.setdefault(step, []).append(name)
+    steps = "; ".join(f"{', '.join(names)} {step}" for step, names in by_step.items())
+    return f"{what}: {steps}" if steps else what
+
+
+def _real_time_deadman(kin, link):
+    """``kin`` for the Jogger with the deadman in real seconds.
 
     The Jogger times keep-alives on the link's clock, which a simulated plant
     runs at K × real time (``--plant-speed K``); the keep-alives come from an
@@ -452,11 +485,6 @@ def _real_time_deadman(kin, link):
     return Pa10Kinematics(kin.arm.model_copy(update={"jog": jog}))
 
 
-def _finite(value: float, what: str) -> float:
-    number = float(value)
-    if not math.isfinite(number):
-        raise SupervisorError(f"{what} must be a finite number, got {value!r}")
-    return number
 # What brings the drives back (Resetting enables them; cellctl.cell.controller).
 RESET_HINT = ("`cellctl reset` enables them (after an abort: `cellctl clear`, then `cellctl reset`; "
               "`cellctl status` shows the state)")
@@ -473,3 +501,34 @@ def _enabled(states: dict[str, Any]) -> bool:
     return bool(states) and all(s.power_state.name == "OPERATION_ENABLED" for s in states.values())
 
 
+def home_posture_deg(cycle, kin, workspace: Workspace) -> tuple[float, ...]:
+    """The cell's home posture (deg, S1..W2): ``cycle.home_joints_deg``, else the taught
+    observation posture (``cycle.observation_joints_deg``, else the built-in one).
+
+    ConfigError naming the key unless it lies within every joint's soft limits and
+    inside the safe volume (homing must end where every jog and the cycle may start)."""
+    from cellctl.cell.arm import DEFAULT_OBSERVATION_JOINTS_DEG
+    from cellctl.errors import ConfigError
+
+    key = ("cycle.home_joints_deg" if cycle.home_joints_deg is not None
+           else "cycle.observation_joints_deg (the home posture by default)" if cycle.observation_joints_deg is not None
+           else "the built-in observation posture (the home posture by default)")
+    posture = tuple(float(v) for v in (cycle.home_joints_deg or cycle.observation_joints_deg
+                                       or DEFAULT_OBSERVATION_JOINTS_DEG))
+    arm = kin.arm
+    for i, name in enumerate(arm.joint_names):
+        low, high = math.degrees(arm.lower_rad[i]), math.degrees(arm.upper_rad[i])
+        if not low <= posture[i] <= high:
+            raise ConfigError(f"{key}: joint {name} at {posture[i]:g} deg is outside its limits "
+                              f"[{low:.0f}, {high:.0f}] deg")
+    violations = workspace.violations(np.radians(posture))
+    if violations:
+        raise ConfigError(f"{key}: the home posture is not in the safe range: {violations[0]}")
+    return posture
+
+
+def _finite(value: float, what: str) -> float:
+    number = float(value)
+    if not math.isfinite(number):
+        raise SupervisorError(f"{what} must be a finite number, got {value!r}")
+    return number

@@ -2,7 +2,9 @@
 
 ``cellctl sim serve --config config/cell.sim.yaml [--speed K] [--faults FILE]``
 starts every simulated device, prints one JSON line naming their URLs and runs
-until SIGTERM/SIGINT.  The simulation lives in :mod:`sim_backends`, which
+until SIGTERM/SIGINT.  ``cellctl sim up`` starts ``sim serve`` and the daemon
+on it (the way to try the cell with the operator commands); ``cellctl sim
+feed`` puts items on its belt.  The simulation lives in :mod:`sim_backends`, which
 production code never imports: it is loaded by its "module:function" string,
 so a missing optional package names the ``sim`` extra.
 """
@@ -23,6 +25,9 @@ RUN_OPTIONS = "sim_backends.run:RunOptions"
 SOAK_TARGET = "sim_backends.soak:run_soak"
 SOAK_OPTIONS = "sim_backends.soak:SoakOptions"
 SOAK_PROFILE = "sim_backends.soak:get_profile"
+UP_TARGET = "sim_backends.up:up"
+UP_OPTIONS = "sim_backends.up:UpOptions"
+FEED_TARGET = "sim_backends.up:feed"
 
 sim_app = typer.Typer(help="Run the simulated cell.", no_args_is_help=True)
 
@@ -178,6 +183,64 @@ def soak(
     if json_out:
         emit_json(summary)
     raise typer.Exit(0 if summary["ok"] else 1)
+
+
+@sim_app.command("up")
+def up(
+    config: Path = typer.Option(Path("config/cell.sim.yaml"), "--config", "-c", help="The simulated cell's configuration."),
+    state_dir: Path = typer.Option(None, "--state-dir", help="Folder for the socket, ledger, photos and logs (default: a new temporary folder)."),
+    speed: float = typer.Option(1.0, "--speed", help="Plant clock K times real time."),
+    feed_items: int = typer.Option(0, "--feed", help="Put N items on the belt, one at a time as the running cell takes them."),
+    json_out: bool = typer.Option(False, "--json", help="Only the JSON line on stdout (no progress on stderr)."),
+) -> None:
+    """The simulated devices and the daemon on them, each in its own process, until SIGTERM/SIGINT.
+
+    Prints one JSON line (socket, ledger, conveyor, io, servo, cameras, state_dir, logs) once the daemon
+    answers; then every operator command works with --socket SOCKET or CELLCTL_SOCKET=SOCKET.
+    Exit code 0 after SIGTERM/SIGINT (daemon stopped under control, devices closed); 1 when a process died.
+    """
+    import json
+    import sys
+
+    if not (math.isfinite(speed) and 0 < speed <= 20):
+        raise typer.BadParameter(f"--speed: must be in (0, 20], got {speed}")
+    if feed_items < 0:
+        raise typer.BadParameter(f"--feed: must be 0 or more, got {feed_items}")
+    if not config.is_file():
+        raise ConfigError(f"{config}: file not found")
+
+    def emit(line: dict) -> None:
+        sys.stdout.write(json.dumps(line) + "\n")
+        sys.stdout.flush()
+        if not json_out:
+            print(f"sim up: ready; try `CELLCTL_SOCKET={line['socket']} cellctl status`; Ctrl-C stops",
+                  file=sys.stderr, flush=True)
+
+    def say(text: str) -> None:
+        if not json_out:
+            print(text, file=sys.stderr, flush=True)
+
+    options = load_object(UP_OPTIONS)(config=config, state_dir=state_dir, speed=speed, feed=feed_items)
+    raise typer.Exit(load_object(UP_TARGET)(options, emit, say))
+
+
+@sim_app.command("feed")
+def feed(
+    state_dir: Path = typer.Option(..., "--state-dir", help="The --state-dir of the running `cellctl sim up`."),
+    items: int = typer.Option(1, "--items", "-n", help="How many items to put on the belt."),
+) -> None:
+    """Put N items on the belt of a running `cellctl sim up`, one at a time as the cell takes them.
+
+    Returns once the last one is on the belt (Ctrl-C stops feeding)."""
+    if items < 1:
+        raise typer.BadParameter(f"--items: must be at least 1, got {items}")
+    from cellctl.cli.common import console
+
+    try:
+        fed = load_object(FEED_TARGET)(state_dir, items, progress=lambda item: console.print(f"fed {item}"))
+    except KeyboardInterrupt:
+        raise typer.Exit(1) from None
+    console.print(f"{len(fed)} item(s) on the belt")
 
 
 def register(app: typer.Typer) -> None:

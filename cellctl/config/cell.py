@@ -79,6 +79,12 @@ class CycleConfig(BaseModel):
     # The taught observation posture (S1..W2, deg) that fixes which of the redundant
     # arm's configurations the cycle works in; null: a built-in elbow-up posture.
     observation_joints_deg: tuple[float, float, float, float, float, float, float] | None = None
+    # Where homing leaves the arm (S1..W2, deg): each joint goes there as soon as it is
+    # referenced.  Taught, inside the safe volume (checked at start-up); null: the
+    # observation posture above.
+    home_joints_deg: tuple[float, float, float, float, float, float, float] | None = None
+    # Fraction of the joints' speed limits for those moves (accelerations by its square).
+    home_speed_fraction: Annotated[float, Field(gt=0, le=1)] = 0.05
     boxes: list[BoxConfig] = Field(default_factory=list)
     # The reject lane is the belt's end: a rejected item is not picked, the
     # belt carries it past the belt-end photo-eye into the reject bin.

@@ -198,13 +198,27 @@ class ApiController:
             raise SupervisorError(f"unknown serial {serial}")
         tracked.done.wait(timeout_s)
         outcome = tracked.outcome if tracked.outcome != "pending" else "timeout"
-        result = {"serial": serial, "command": tracked.name, "outcome": outcome,
-                  "state": self.machine.state.title}
+        state = self.machine.state
+        result = {"serial": serial, "command": tracked.name, "outcome": outcome, "state": state.title}
         if tracked.target is not None:
             result["target"] = tracked.target.title
-        if tracked.reason or outcome == "timeout":
-            result["reason"] = tracked.reason or f"not in {tracked.target.title if tracked.target else '?'} after {timeout_s} s"
+        if tracked.reason:
+            result["reason"] = tracked.reason
+        elif outcome == "timeout":
+            result["reason"] = self._not_done_after(tracked, state, timeout_s)
+        elif outcome == "done" and tracked.target is not None and state is not tracked.target:
+            # Reached, then left at once (an Abort right behind it): say so, never a bare "done".
+            result["reason"] = f"reached {tracked.target.title}, then the machine went on to {state.title}"
         return result
+
+    def _not_done_after(self, tracked: _Tracked, state: State, timeout_s: float) -> str:
+        """A timeout in words: the state the command waits for, or the motion still running."""
+        if tracked.target is not None:
+            return f"not in {tracked.target.title} after {timeout_s:g} s (the machine is in {state.title})"
+        motion = self.cell.motion_status()
+        detail = motion.get("motion_detail") or motion.get("motion") or ""
+        running = f" ({detail})" if detail and detail != "idle" else ""
+        return f"{tracked.name} still running after {timeout_s:g} s{running}"
 
     # -- the service ---------------------------------------------------------
 

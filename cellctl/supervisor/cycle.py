@@ -27,7 +27,11 @@ BEFORE the step moves anything (``begin_step``), its outcome after it
 
 Before each physical step the cycle checks that the machine is in Execute;
 otherwise it stops at that safe point with :class:`CycleInterrupted` and the
-item rests in a state the next :meth:`PickCycle.run_item` resumes from.  A
+item rests in a state the next :meth:`PickCycle.run_item` resumes from.
+Stopping (the controlled stop) is the exception for an item in the pads: its
+place step still runs (an item is never left hanging in the pads by a Stop),
+and once the cycle rests the arm is parked at the observation pose
+(:meth:`PickCycle.park`); Abort, Hold and Suspend stop before the place.  A
 driver or motion error inside a step leaves the item's whereabouts unknown:
 the item is marked ``needs_attention`` with the step and the error, and the
 error is raised for the worker, which aborts the machine.
@@ -175,6 +179,8 @@ class CycleSettings:
             raise ConfigError(f"cycle.pads: pads are numbered 1-4 (got {self.pads!r})")
 
 
+#: Steps that still run once a Stop came (Stopping): the item in the pads goes to its box.
+FINISHED_IN_STOPPING = ("place",)
 #: Attention steps of an item that is still at (or just past) the model station.
 ARRIVAL_STEPS = ("arrived", "modelled", "model", "index")
 
@@ -427,8 +433,19 @@ class PickCycle:
 
     def _checkpoint(self, step: str) -> None:
         state = self.machine.state
+        if state is State.STOPPING and step in FINISHED_IN_STOPPING:
+            return  # the controlled stop finishes the item in the pads
         if state is not State.EXECUTE:
             raise CycleInterrupted(f"cycle paused before {step}: machine in {state.title}")
+
+    def park(self) -> None:
+        """The controlled stop's end: the arm back at the observation pose (clear of
+        the belt and the rack) unless a pad still holds something."""
+        vacuum = self.io.read_inputs().vacuum
+        if any(vacuum[p - 1] for p in self.config.pads):
+            log.warning("park_skipped", reason="a suction pad still holds an item")
+            return
+        self.arm.move_to_observation()
 
     def _step(self, item_id: str, step: str) -> "_StepGuard":
         return _StepGuard(self.ledger, item_id, step)
@@ -523,12 +540,23 @@ class CycleWorker:
                 self.run_once()
             except CycleInterrupted as err:
                 log.info("cycle_interrupted", reason=str(err))
+                self._park_if_stopping()
             except KNOWN_ERRORS as err:
                 self._fail(str(err))
             except Exception as err:  # a bug: still never leave the cell running blind
                 self._fail(f"{type(err).__name__}: {err}")
             finally:
                 self._at_rest.set()
+
+    def _park_if_stopping(self) -> None:
+        """Stopping: the arm parked before the worker reports itself at rest; a failed
+        park is the cycle's failure (Abort), never a Stopped with the arm anywhere."""
+        if self.machine.state is not State.STOPPING:
+            return
+        try:
+            self.cycle.park()
+        except KNOWN_ERRORS as err:
+            self._fail(f"park at the controlled stop failed: {err}")
 
     def run_once(self) -> ItemRecord | None:
         """Resume a left-over item or take the next arrival, to its end."""
