@@ -241,3 +241,23 @@ def random_hand_poses(cams: list[RenderCamera], T_hand_cams: list[np.ndarray], b
     if len(poses) < count:
         raise ValueError(f"found only {len(poses)} of {count} hand poses that see the whole board")
     return poses
+
+
+def boards_lying_on_plane(board: "cv2.aruco.CharucoBoard", T_cam_plane: np.ndarray, count: int, *,
+                          thickness_mm: float = 0.0, spread_mm: tuple[float, float] = (200.0, 150.0),
+                          max_yaw_deg: float = 40.0, seed: int = 0) -> list[np.ndarray]:
+    """``count`` poses T_cam_board of the board lying face up on a plane (the belt):
+    ``T_cam_plane`` has the plane's z along its normal pointing away from the camera,
+    the board's face ``thickness_mm`` nearer the camera than the plane, its centre
+    within ±``spread_mm`` of the plane origin and turned up to ±``max_yaw_deg``."""
+    rng = np.random.default_rng(seed)
+    sx, sy = board.getChessboardSize()
+    half = 0.5 * board.getSquareLength() * np.array([sx, sy, 0.0])
+    poses = []
+    for _ in range(count):
+        T = np.eye(4)
+        T[:3, :3] = T_cam_plane[:3, :3] @ _rotation([0.0, 0.0, np.radians(rng.uniform(-max_yaw_deg, max_yaw_deg))])
+        centre = transform_points(T_cam_plane, [[*rng.uniform(-np.array(spread_mm), spread_mm), -thickness_mm]])[0]
+        T[:3, 3] = centre - T[:3, :3] @ half
+        poses.append(T)
+    return poses

@@ -19,7 +19,7 @@ import yaml
 
 from cellctl.calibration.board import BoardConfig
 from cellctl.config.cameras import load_cameras
-from sim_backends.scene.board import random_board_poses, random_hand_poses, render_board
+from sim_backends.scene.board import boards_lying_on_plane, random_board_poses, random_hand_poses, render_board
 from sim_backends.scene.camera import RenderCamera
 
 REPO = Path(__file__).resolve().parents[3]
@@ -171,16 +171,9 @@ def write_model_scene(folder: Path, held: int = 9, on_belt: int = 3, board_thick
     board = board_config().cv_board
     poses = random_board_poses([camera], board, held, distance_mm=(380.0, 700.0), seed=seed)
     # The belt plane in the camera frame: its normal tilted 0.4 deg about x.
-    R_belt = _small_motion([truth.axis_tilt_deg, 0.0, 0.0], [0, 0, 0])[:3, :3]
-    rng = np.random.default_rng(seed)
-    half = 0.5 * BOARD["square_mm"] * np.array([BOARD["squares_x"], BOARD["squares_y"], 0.0])
-    for _ in range(on_belt):
-        T = np.eye(4)
-        T[:3, :3] = R_belt @ _small_motion([0, 0, rng.uniform(-40, 40)], [0, 0, 0])[:3, :3]
-        centre = R_belt @ np.array([*rng.uniform([-200, -150], [200, 150]), 0.0])
-        centre += R_belt[:, 2] * (truth.belt_distance_mm - board_thickness_mm)
-        T[:3, 3] = centre - T[:3, :3] @ half
-        poses.append(T)
+    T_cam_belt = _small_motion([truth.axis_tilt_deg, 0.0, 0.0], [0, 0, 0])
+    T_cam_belt[:3, 3] = T_cam_belt[:3, 2] * truth.belt_distance_mm
+    poses += boards_lying_on_plane(board, T_cam_belt, on_belt, thickness_mm=board_thickness_mm, seed=seed)
     lines = []
     for i, T in enumerate(poses):
         name = f"m{i:02d}.png"
