@@ -49,8 +49,11 @@ sim:                            # sim_backends.config.SimSection
   seed: 0
   lighting: {lux: 700, source: fluorescent}
   camera_server: {port: 0, exposure_s: 0.004}
-  items:                        # cloths of Table 1 (index 0..11) on the belt at start-up
-  - {cloth: 0, x_mm: -700.0, y_mm: -900.0, theta_deg: 0.0}    # under the model camera
+  # Cloths of Table 1 (index 0..11) on the belt at start-up.  None under the model camera
+  # (y -900): the daemon photographs the empty belt there at start-up as the photo models'
+  # background; cloth 0 lies at the entry and arrives after that photo.
+  items:
+  - {cloth: 0, x_mm: -700.0, y_mm: -1500.0, theta_deg: 0.0}   # at the entry
   - {cloth: 5, x_mm: -690.0, y_mm: 0.0, theta_deg: 15.0}      # at the pick station
   faults: []                    # e.g. - {kind: camera_black, target: model, duration_s: 2.0}
   # Arm joints at start-up (deg, S1..W2): the hand at the nominal observation pose over

@@ -761,10 +761,12 @@ class CellController:
             if image is not None:
                 log.warning("background_from_file", reason=f"an item lies in the {eye} beam", path=str(saved))
                 return image
-        frame = self.devices.model_camera.grab()
         if occupied:
-            log.warning("background_with_item", reason=f"an item lies in the {eye} beam and no saved background")
-            return frame
+            # A photo with the item in it would become every model's background (the item
+            # then "differs from nothing"): refuse to start instead of failing each item.
+            raise SupervisorError(f"an item lies in the {eye} photo-eye beam under the model camera and no "
+                                  f"empty-belt background is saved ({saved}): take it off the belt and start again")
+        frame = self.devices.model_camera.grab()
         ok, encoded = cv2.imencode(".png", getattr(frame, "image", frame))
         if ok:
             self.photo_dir.mkdir(parents=True, exist_ok=True)

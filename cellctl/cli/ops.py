@@ -222,14 +222,16 @@ def home(
     joint: str = typer.Option(None, "--joint", help="Home one joint (S1 … W2)."),
     all_joints: bool = typer.Option(False, "--all", help="Home every joint in sequence."),
     json_out: bool = JsonOption,
-    timeout_s: float = TimeoutOption,
+    timeout_s: float = typer.Option(None, "--timeout", min=0.1, max=900.0,
+                                    help="Seconds to wait (default: the longest homing the configuration allows)."),
     socket: str = SocketOption,
 ) -> None:
-    """Home one joint or all (Maintenance or Manual mode)."""
+    """Home one joint or all (Maintenance or Manual mode), showing each joint's step; the arm ends in the home posture."""
     if bool(joint) == all_joints:
         raise InputError("home: give exactly one of --joint NAME and --all")
-    _send({"cmd": "home", "joint": joint}, socket, json_out=json_out, timeout_s=timeout_s, no_wait=False,
-          what=f"Home {joint or 'all'}")
+    from cellctl.cli import homing
+
+    homing.home(joint, socket, timeout_s=timeout_s, json_out=json_out)
 
 
 jog_app = typer.Typer(help="Jog the arm (Maintenance or Manual mode).", no_args_is_help=True)

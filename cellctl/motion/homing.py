@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -43,6 +44,9 @@ from cellctl.motion.trajectory import plan_joint_move
 HOMING_ON_CURRENT_POSITION = 37  # CiA 402-2 method 37
 # Real seconds granted to a group's move to the home posture beyond 3 x its duration.
 HOME_MOVE_MARGIN_S = 10.0
+# At rest after the search: joints slower than this, held setpoints this close to the positions.
+REST_SPEED_RAD_S = 1e-3
+REST_LAG_RAD = 1e-3
 
 
 @dataclass
@@ -172,6 +176,7 @@ class HomingSequencer:
         the safe volume once every joint is referenced; a refusal fails the homing
         (MotionError naming the joints), nothing moved."""
         indexes = [self.arm.joint_index(name) for name in group]
+        self._wait_at_rest(group)
         q0 = np.asarray(self.link.positions_rad(), dtype=float)
         goal = q0.copy()
         goal[indexes] = self.home_posture_rad[indexes]
@@ -198,6 +203,19 @@ class HomingSequencer:
         for name in group:
             self.status.joints[name] = "at the home posture"
         self.log.info("homing group at the home posture", joints=names)
+
+    def _wait_at_rest(self, group: list[str], timeout_s: float = 2.0) -> None:
+        """The search ends with the drive's own deceleration: plan the move from standstill,
+        once the held setpoints have caught up with the positions (the stream's first
+        setpoint must not jump from them)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and not self._abort.is_set():
+            moving = np.abs(np.asarray(self.link.velocities_rad_s(), dtype=float))
+            lag = np.abs(np.asarray(self.link.setpoints_rad()) - np.asarray(self.link.positions_rad()))
+            if float(np.max(moving)) < REST_SPEED_RAD_S and float(np.max(lag)) < REST_LAG_RAD:
+                return
+            time.sleep(0.01)
+        self.log.warning("homing group not at rest before its move", joints=", ".join(group))
 
     def move_timeout_s(self) -> float:
         """Real seconds the moves to the home posture may take at most (one per group,

@@ -122,3 +122,37 @@ def test_soft_limits_apply_only_once_homed(motion_rig):
     HomingSequencer(rig.link, rig.arm).home(timeout_s=10.0)
     with pytest.raises(SafetyRangeError, match="joint W1 would end at 161.00 deg, beyond its soft limit"):
         jogger.step_joint("W1", np.radians(2.0))
+
+
+OBSERVATION_DEG = [0.0, -26.462094564, 0.0, -66.157603236, -180.0, 87.380302199, 0.0]
+# Switch homing; a following-error bound of a loaded 2-core CI machine (what is tested is where
+# the arm ends, not how closely it follows).
+SWITCH_HOMING_LOOSE = quick_arm_config(**{name: {**values, "following_error_max_rad": 0.2}
+                                          for name, values in SWITCH_HOMING.items()})
+
+
+@pytest.mark.rig(arm=SWITCH_HOMING_LOOSE, initial_rad=SMALL_OFFSETS)
+def test_switch_homing_ends_in_the_home_posture_inside_the_safe_volume(motion_rig):
+    rig = motion_rig
+    homing = HomingSequencer(rig.link, rig.arm, home_posture_rad=np.radians(OBSERVATION_DEG),
+                             workspace=rig.workspace, move_speed_fraction=0.3)
+    status = homing.home(timeout_s=60.0)
+    assert status.state == "done" and homing.all_homed()
+    # Not straight up at the switches (the flange 1345 mm high, outside the safe volume):
+    # in the home posture, the arm's truth inside it.
+    assert np.allclose(np.degrees(rig.true_positions()), OBSERVATION_DEG, atol=0.5)
+    assert rig.workspace.violations(rig.true_positions()) == []
+    assert set(status.joints.values()) == {"at the home posture"}
+
+
+@pytest.mark.rig(arm=SWITCH_HOMING_LOOSE, initial_rad=SMALL_OFFSETS)
+def test_the_last_move_to_a_home_posture_outside_the_safe_volume_is_refused_before_it_moves(motion_rig):
+    rig = motion_rig
+    outside = np.radians([0, 90, 0, 60, 0, 30, 0])  # the wrist reaches past x = 600 mm
+    homing = HomingSequencer(rig.link, rig.arm, home_posture_rad=outside, workspace=rig.workspace,
+                             move_speed_fraction=0.3)
+    with pytest.raises(MotionError, match=r"joints E2, W1, W2 referenced, but the move to the home posture "
+                                          r"\(0\.0, 30\.0, 0\.0 deg\) failed: refused joint move: wrist .* leaves the safe volume"):
+        homing.home(timeout_s=60.0)
+    assert homing.status.joints["W1"] == "failed" and homing.status.joints["S2"] == "at the home posture"
+    assert np.degrees(rig.true_positions()[5]) == pytest.approx(0.0, abs=0.5)  # W1 still at its switch

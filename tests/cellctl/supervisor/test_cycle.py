@@ -366,3 +366,47 @@ def test_not_found_after_a_failed_pick_needs_attention_not_the_reject_bin(setup)
     record = cycle.run_item(cycle.wait_arrival("shirt-1").item_id)
     assert record.state is I.NEEDS_ATTENTION and record.attention_step == "pick"
     assert "not found at the pick station after a failed pick (vacuum lost during the lift" in record.attention_reason
+
+
+def test_a_stop_while_the_item_is_in_the_pads_places_it_then_the_worker_rests(setup):
+    cycle, cell = setup(poses=[NEAR])
+    item = cycle.wait_arrival("shirt-1")
+    cell.on_call = lambda name: cycle.machine.command("stop") if name == "lift" else None
+    record = cycle.run_item(item.item_id)  # no CycleInterrupted: Stopping finishes the place
+    assert cycle.machine.state is State.STOPPING
+    assert record.state is I.PLACED and not cell.held
+    names = cell.names()
+    assert names.index("lift") < names.index("to_box") < len(names) - 1 - names[::-1].index("observe")
+
+
+def test_a_stop_before_the_pick_leaves_the_item_on_the_belt_and_parks_the_arm(setup):
+    cycle, cell = setup(poses=[NEAR], arrivals=1)
+    stopped = []
+
+    def stop_at_stereo(name):
+        if name == "stereo" and not stopped:
+            stopped.append(cycle.machine.command("stop"))
+
+    cell.on_call = stop_at_stereo
+    worker = CycleWorker(cycle, poll_s=0.01).start()
+    try:
+        deadline = time.monotonic() + 10
+        while not stopped and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert worker.wait_at_rest(10.0)
+    finally:
+        worker.stop()
+    record = cycle.ledger.items()[-1]
+    assert record.state in (I.AT_PICK, I.RECOGNIZED) and record.current_step is None  # resumable, not picked
+    assert "descend" not in cell.names()
+    assert cell.names()[-1] == "observe"  # parked at the controlled stop
+    assert cycle.machine.state is State.STOPPING and worker.last_error == ""
+
+
+def test_a_hold_with_the_item_in_the_pads_still_stops_before_the_place(setup):
+    cycle, cell = setup(poses=[NEAR])
+    item = cycle.wait_arrival("shirt-1")
+    cell.on_call = lambda name: cycle.machine.command("hold") if name == "lift" else None
+    with pytest.raises(CycleInterrupted, match="before place: machine in Holding"):
+        cycle.run_item(item.item_id)
+    assert cycle.ledger.item("shirt-1").state is I.HELD and "to_box" not in cell.names()
