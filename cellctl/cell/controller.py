@@ -336,7 +336,8 @@ class CellController:
                 clock=d.clock.now,  # pressure_stable_s in plant seconds
             ).start()
             if d.servo is not None:
-                self.motion = _link_motion(self.config, d.servo)
+                home = self.postures.get("home")
+                self.motion = _link_motion(self.config, d.servo, home.joints_deg if home is not None else None)
         self._acting_stop.clear()
         self._acting_thread = threading.Thread(target=self._acting_loop, name="cellctl-acting", daemon=True)
         self._acting_thread.start()
@@ -601,9 +602,21 @@ class CellController:
                                   "their positions are not referenced: `cellctl home --all` first")
         if status.get("motion", "idle") != "idle":
             raise SupervisorError(f"teach {name} refused while the arm moves ({status.get('motion')})")
+        home = None
+        if name == "home" and isinstance(self.motion, LinkMotion):
+            from cellctl.cell.manual import home_posture_deg
+            from cellctl.motion.workspace import Workspace
+
+            kin = self.motion.kin  # checked as at start-up, before the site file is written
+            try:
+                home = home_posture_deg(self.config.cycle, kin, Workspace(kin), status["joints_deg"])
+            except ConfigError as err:
+                raise SupervisorError(f"teach home refused: {err}") from err
         path = site_path(self.config)
         old, new = teach(path, name, status["joints_deg"], self.config.arm_config())
         self.postures[name] = new
+        if home is not None:
+            self.motion.set_home_posture(home)  # the next homing ends there
         log.info("posture_taught", posture=name, joints_deg=new.joints_deg,
                  old=old.joints_deg if old is not None else None, site_file=str(path))
         return {"posture": name, "site_file": str(path), "new": new.joints_deg,
@@ -886,12 +899,12 @@ class CellController:
             raise SupervisorError("; ".join(errors))
 
 
-def _link_motion(config: CellConfig | None, link: Any) -> LinkMotion:
+def _link_motion(config: CellConfig | None, link: Any, taught_home: dict[str, float] | None = None) -> LinkMotion:
     from cellctl.cell.manual import home_posture_deg
     from cellctl.kinematics.ik import Pa10Kinematics
     from cellctl.motion.workspace import Workspace
 
     kin = Pa10Kinematics(config.arm_config())
     workspace = Workspace(kin)
-    return LinkMotion(link, kin, workspace, home_posture_deg=home_posture_deg(config.cycle, kin, workspace),
-                      home_speed_fraction=config.cycle.home_speed_fraction)
+    home = home_posture_deg(config.cycle, kin, workspace, taught_home)
+    return LinkMotion(link, kin, workspace, home_posture_deg=home, home_speed_fraction=config.cycle.home_speed_fraction)

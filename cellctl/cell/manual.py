@@ -287,6 +287,10 @@ class LinkMotion:
         except Exception as err:
             log.error("manual motion abort: quick stop failed", error=f"{type(err).__name__}: {err}")
 
+    def set_home_posture(self, posture_deg) -> None:
+        """A newly taught home posture (already checked, :func:`home_posture_deg`): the next homing ends there."""
+        self.homing.home_posture_rad = np.radians(np.asarray(posture_deg, dtype=float))
+
     # --------------------------------------------------------------- status
     def active(self) -> bool:
         """True while homing, a step or a jog runs (not the cycle's own moves)."""
@@ -501,21 +505,26 @@ def _enabled(states: dict[str, Any]) -> bool:
     return bool(states) and all(s.power_state.name == "OPERATION_ENABLED" for s in states.values())
 
 
-def home_posture_deg(cycle, kin, workspace: Workspace) -> tuple[float, ...]:
-    """The cell's home posture (deg, S1..W2): ``cycle.home_joints_deg``, else the taught
-    observation posture (``cycle.observation_joints_deg``, else the built-in one).
+def home_posture_deg(cycle, kin, workspace: Workspace, taught: dict[str, float] | None = None) -> tuple[float, ...]:
+    """The cell's home posture (deg, S1..W2): the ``home`` posture taught into the site
+    file (``taught``, joint -> deg) when there is one, else ``cycle.home_joints_deg``, else
+    the observation posture (``cycle.observation_joints_deg``, else the built-in one).
 
     ConfigError naming the key unless it lies within every joint's soft limits and
     inside the safe volume (homing must end where every jog and the cycle may start)."""
     from cellctl.cell.arm import DEFAULT_OBSERVATION_JOINTS_DEG
     from cellctl.errors import ConfigError
 
-    key = ("cycle.home_joints_deg" if cycle.home_joints_deg is not None
+    arm = kin.arm
+    key = ("the taught posture 'home' (site file)" if taught
+           else "cycle.home_joints_deg" if cycle.home_joints_deg is not None
            else "cycle.observation_joints_deg (the home posture by default)" if cycle.observation_joints_deg is not None
            else "the built-in observation posture (the home posture by default)")
-    posture = tuple(float(v) for v in (cycle.home_joints_deg or cycle.observation_joints_deg
-                                       or DEFAULT_OBSERVATION_JOINTS_DEG))
-    arm = kin.arm
+    if taught:
+        posture = tuple(float(taught[name]) for name in arm.joint_names)
+    else:
+        posture = tuple(float(v) for v in (cycle.home_joints_deg or cycle.observation_joints_deg
+                                           or DEFAULT_OBSERVATION_JOINTS_DEG))
     for i, name in enumerate(arm.joint_names):
         low, high = math.degrees(arm.lower_rad[i]), math.degrees(arm.upper_rad[i])
         if not low <= posture[i] <= high:
