@@ -7,8 +7,8 @@ here, so the three can never wire the cell differently.
 Which cell (:attr:`CellController.mode`):
 
 * ``dry_run`` -- ``CellOptions(dry_run=True)``: no device at all;
-* ``cell`` -- the configuration names the model camera and the hand pair and
-  the servo link is on: the whole cell with the pick cycle;
+* ``cell`` -- the configuration names the model camera and the hand pair,
+  the servo link and the cycle are on: the whole cell with the pick cycle;
 * ``devices`` -- otherwise: conveyor, I/O and (``servo=True``) the servo link,
   no cameras and no cycle.
 
@@ -38,6 +38,8 @@ class CellOptions:
     dry_run: bool = False
     #: Connect the servo link (off: conveyor and I/O only, never the pick cycle).
     servo: bool = True
+    #: Run the pick cycle where the cell has the cameras (off: devices only, e.g. commissioning).
+    cycle: bool = True
     #: The item ledger (SQLite); None runs without one (not allowed with the pick cycle).
     ledger_path: Path | None = None
     #: Device addresses that replace the file's (the JSON line of ``cellctl sim serve``).
@@ -64,7 +66,7 @@ def build_cell(config: CellConfig | None, options: CellOptions) -> CellControlle
         return CellController(config, None, cycle=False, ledger_path=options.ledger_path, seed=options.seed)
     if config is None:
         raise ConfigError("the cell needs --config FILE to drive devices (or --dry-run for none)")
-    whole = options.servo and has_cameras(config)
+    whole = options.cycle and options.servo and has_cameras(config)
     if whole and options.ledger_path is None:
         raise ConfigError("the pick cycle needs the item ledger: drop --no-ledger (or run with --no-servo)")
     devices = build_devices(config, options.urls, speed=options.plant_speed, cameras=whole, servo=options.servo)

@@ -64,7 +64,7 @@ from cellctl.ledger import ItemState, Ledger
 from cellctl.ledger.recorder import TransitionRecorder
 from cellctl.logs import get_logger
 from cellctl.supervisor.cycle import CycleWorker, PickCycle
-from cellctl.supervisor.interlocks import InterlockConfig, InterlockLogic, InterlockLoop, IoSnapshot, device_outputs
+from cellctl.supervisor.interlocks import InterlockConfig, InterlockLogic, InterlockLoop, IoSnapshot, SafeStop
 from cellctl.supervisor.packml import Command, PackMLMachine, State, Transition, UnitMode, run_acting_state
 
 log = get_logger("cell.controller")
@@ -76,6 +76,8 @@ JOINTS = ("S1", "S2", "S3", "E1", "E2", "W1", "W2")
 # run without a configuration (the config's io.outputs otherwise).
 OUTPUTS = ("valve_1", "valve_2", "valve_3", "valve_4", "compressor", "blow_off",
            "light_green", "light_amber", "light_red", "buzzer")
+# The coupler output that requests STO of the drives, where the cell has one (io.outputs).
+STO_REQUEST_OUTPUT = "sto_request"
 # Stopping waits this long (real s) for the cycle's step to end at a safe point.
 STOP_CYCLE_WAIT_S = 30.0
 # An acting state whose action failed without leaving it (Aborting) is retried this often.
@@ -276,6 +278,8 @@ class CellController:
         self.boxes: BoxAssigner | None = None
         self.worker: CycleWorker | None = None
         self.interlocks: InterlockLoop | None = None
+        #: The interlocks' safe stop (with devices): what of it is not confirmed.
+        self.safe_stop: SafeStop | None = None
         self.motion: ManualMotion | None = DryRunMotion(self.joints) if devices is None else None
         #: The last transition that stopped, held or suspended the machine (for the attention list).
         self.last_stop: Transition | None = None
@@ -329,10 +333,13 @@ class CellController:
                 d.io.set_output("compressor", True)
                 self._start_cycle_parts()
             self._removers.append(self.machine.add_guard(self._refuse_start_while_pads_hold))
+            request_sto = ((lambda: d.io.set_output(STO_REQUEST_OUTPUT, True))
+                           if STO_REQUEST_OUTPUT in self.outputs else None)
+            self.safe_stop = SafeStop(d.servo.quick_stop if d.servo is not None else None, d.conveyor.stop,
+                                      request_sto=request_sto)
             self.interlocks = InterlockLoop(
                 self.machine, InterlockLogic(self.interlock_config),
-                lambda: IoSnapshot.from_inputs(d.io.read_inputs()),
-                device_outputs(d.servo.quick_stop if d.servo is not None else None, d.conveyor.stop),
+                lambda: IoSnapshot.from_inputs(d.io.read_inputs()), self.safe_stop,
                 clock=d.clock.now,  # pressure_stable_s in plant seconds
             ).start()
             if d.servo is not None:
@@ -699,6 +706,14 @@ class CellController:
     def _cycle_item(self) -> tuple[str | None, str | None]:
         if self.ledger is None:
             return None, None
+        try:
+            recent = self.ledger.items(limit=3)
+        except KNOWN_ERRORS:
+            return None, None
+        for record in reversed(recent):
+            if not record.state.is_final:
+                return record.item_id, record.current_step or record.state.value
+        return None, None
 
     # States in which the rack may be emptied: the cycle is not running.
     BOX_EXCHANGE_STATES = (State.STOPPED, State.IDLE, State.ABORTED, State.COMPLETE)
@@ -731,6 +746,15 @@ class CellController:
         self.boxes.exchange(self.ledger.boxes_in_use())
         log.info("boxes_exchanged", box_set=number)
         return number
+
+    def unconfirmed_stops(self) -> dict[str, str]:
+        """What was asked to stop and has not confirmed it: the interlocks' safe stop
+        ("drives", "belt", "sto request") and an Aborting that cannot complete ("abort")."""
+        out = dict(self.safe_stop.unconfirmed) if self.safe_stop is not None else {}
+        error = self.acting_error
+        if error and self.machine.state is State.ABORTING:
+            out["abort"] = error
+        return out
 
     def drive_faults(self) -> dict[str, str]:
         """Drives that report a fault: name -> "fault code 0x…" (for the operator)."""
@@ -869,6 +893,8 @@ class CellController:
 
     def _on_resetting(self) -> None:
         d = self.devices
+        if STO_REQUEST_OUTPUT in self.outputs:
+            d.io.set_output(STO_REQUEST_OUTPUT, False)  # the escalated safe stop's STO request released
         d.io.set_output("compressor", True)
         if d.conveyor.faults():
             d.conveyor.reset_fault()
@@ -895,6 +921,11 @@ class CellController:
                 action()
             except Exception as err:  # any failure of a stop is "not confirmed"
                 errors.append(f"{name} not confirmed: {err}")
+        if errors and actions and errors[0].startswith("quick stop") and STO_REQUEST_OUTPUT in self.outputs:
+            try:  # the next layer: the coupler's STO request
+                d.io.set_output(STO_REQUEST_OUTPUT, True)
+            except Exception as err:
+                errors.append(f"STO request not confirmed: {err}")
         if errors:
             raise SupervisorError("; ".join(errors))
 

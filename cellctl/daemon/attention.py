@@ -30,19 +30,35 @@ RESTART = "then `cellctl clear`, `cellctl reset` and `cellctl start`"
 ACKNOWLEDGE = ("press the reset button on the cell (it acknowledges the safety trip and clears the abort), "
                "then `cellctl reset` and `cellctl start`")
 SAFETY_WORDS = ("E-stop", "door", "safety")
+# What to do about a stop that is not confirmed, by part (cellctl.supervisor.interlocks.SafeStop).
+UNCONFIRMED_STOP_ADVICE = {
+    "drives": ("Keep out of the cell: the drives named may still move. The cell repeats the quick stop every "
+               "0.1 s and has asked the next layer (the STO request on the I/O coupler where the cell has one, "
+               "and the belt stop); check the drives' CAN bus (cable, adapter, drive power)."),
+    "belt": ("The cell repeats the belt stop every 0.1 s; check the conveyor drive and its network cable (the "
+             "drive's own communication watchdog stops the belt if the link stays silent)."),
+    "sto request": "Check the I/O coupler's power and network cable; switch the cell off at the main switch if the drives move.",
+    "abort": ("The cell stays in Aborting and repeats the stops every 0.2 s until the devices named confirm them; "
+              "check those devices. Clear is possible once the cell is Aborted."),
+}
 
 
 def findings_for(*, state: str, stop_reason: str = "", stop_source: str = "", inputs: dict[str, Any] | None = None,
                  io_error: str = "", drive_faults: dict[str, str] | None = None,
                  flagged_items: Iterable[dict[str, Any]] = (), held_item: str | None = None,
                  cycle_error: str = "", homing_error: str = "", compressor_on: bool = True,
-                 boxes: dict[str, Any] | None = None) -> list[dict[str, str]]:
+                 boxes: dict[str, Any] | None = None,
+                 unconfirmed_stops: dict[str, str] | None = None) -> list[dict[str, str]]:
     """The findings for one snapshot of the cell (pure, for tests and docs)."""
     out: list[dict[str, str]] = []
     items = list(flagged_items)
 
     def add(what: str, do: str) -> None:
         out.append({"what": what, "do": do})
+
+    # First: a stop that was asked for and not carried out is the most urgent finding.
+    for part, why in sorted((unconfirmed_stops or {}).items()):
+        add(f"Safe stop not confirmed ({part}): {why}.", UNCONFIRMED_STOP_ADVICE.get(part, UNCONFIRMED_STOP_ADVICE["abort"]))
 
     if io_error:
         add(f"The I/O coupler does not answer ({io_error}).",
@@ -164,7 +180,11 @@ def operator_attention(cell: Any) -> list[dict[str, str]]:
     cycle_error = (cell.cycle_error() if cell.worker is not None and state == "Aborted"
                    and last is not None and last.source == "cycle" else "")
     homing_error = cell.motion_status().get("homing_error", "") or ""
+    try:
+        unconfirmed = cell.unconfirmed_stops()
+    except Exception as err:  # never hide the status because of it
+        unconfirmed = {"abort": f"cannot tell: {err}"}
     return findings_for(state=state, stop_reason=last.reason if last else "", stop_source=last.source if last else "",
                         inputs=inputs, io_error=io_error, drive_faults=drive_faults, flagged_items=flagged,
                         held_item=held_item, cycle_error=cycle_error, homing_error=homing_error,
-                        compressor_on=compressor_on, boxes=cell.boxes_status())
+                        compressor_on=compressor_on, boxes=cell.boxes_status(), unconfirmed_stops=unconfirmed)

@@ -101,6 +101,9 @@ class ApiController:
                 snapshot["inputs"] = self.cell.read_io().get("inputs")
             except Exception as err:  # a silent coupler never hides the status (the attention list names it)
                 snapshot["inputs"], snapshot["io_error"] = None, str(err)
+        # A stop asked for and not confirmed, and why an acting state cannot complete.
+        snapshot["unconfirmed_stops"] = self.cell.unconfirmed_stops()
+        snapshot["acting_error"] = self.cell.acting_error
         cycle = self.cell.cycle_status()
         if cycle is not None:
             snapshot["cycle"] = cycle
@@ -219,6 +222,7 @@ class ApiController:
         detail = motion.get("motion_detail") or motion.get("motion") or ""
         running = f" ({detail})" if detail and detail != "idle" else ""
         return f"{tracked.name} still running after {timeout_s:g} s{running}"
+
 
     # -- the service ---------------------------------------------------------
 

@@ -254,32 +254,94 @@ class InterlockLogic:
             return None
 
 
-def device_outputs(quick_stop: Callable[[], None] | None,
-                   stop_conveyor: Callable[[], None]) -> Callable[[InterlockResult], None]:
-    """An ``apply_outputs`` for real devices, e.g.
-    ``device_outputs(servo.quick_stop, conveyor.stop)``.
+class SafeStop:
+    """The ``apply_outputs`` of a cell with devices: the safe stop, retried until
+    confirmed, and escalated when the drives do not confirm it.
 
-    Acts once, on the first tick of a safe stop; the conveyor is stopped
-    even if the quick stop fails.  The vacuum valves are not touched (the
-    item held stays held).  Errors are raised after both were tried, for
-    the loop to log.
+    On the first tick of a safe stop every part is tried: the drives' quick stop
+    (``quick_stop()`` returns only once every drive confirmed it from its own
+    statusword) and the belt stop.  Any exception from a part means "not
+    confirmed": while the inputs still ask for the safe stop, the unconfirmed
+    parts are tried again every ``retry_s`` until they succeed.  When the
+    drives' stop is not confirmed, the next layer acts at once: the STO request
+    on the I/O coupler (``request_sto``, where the cell has one) and the belt
+    stop.  :attr:`unconfirmed` names what is still not confirmed and why
+    (``status`` shows it); the vacuum valves are never touched (a held item stays
+    held).  A failed round raises SupervisorError for the loop to record.
     """
 
-    def apply(result: InterlockResult) -> None:
-        if not result.safe_stop_begins:
-            return
-        errors = []
-        for action in (quick_stop, stop_conveyor):
-            if action is None:  # no servo link (a cell run with conveyor and I/O only)
-                continue
-            try:
-                action()
-            except Exception as err:  # try the other one anyway
-                errors.append(f"{getattr(action, '__name__', action)}: {err}")
-        if errors:
-            raise SupervisorError("safe stop incomplete: " + "; ".join(errors))
+    def __init__(self, quick_stop: Callable[[], None] | None, stop_conveyor: Callable[[], None], *,
+                 request_sto: Callable[[], None] | None = None, retry_s: float = 0.1,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self._parts: dict[str, Callable[[], None]] = {}
+        if quick_stop is not None:  # none without the servo link
+            self._parts["drives"] = quick_stop
+        self._parts["belt"] = stop_conveyor
+        self._request_sto = request_sto
+        self.retry_s = retry_s
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._pending: dict[str, str] = {}
+        self._next_s = 0.0
+        self._since_s = 0.0
+        self._escalated = False
+        #: Seconds from the first try to the last part confirmed, of the last safe stop.
+        self.confirmed_after_s: float | None = None
 
-    return apply
+    @property
+    def unconfirmed(self) -> dict[str, str]:
+        """Part ("drives", "belt", "sto request") -> why it is not confirmed; {} when all are."""
+        with self._lock:
+            return dict(self._pending)
+
+    def __call__(self, result: InterlockResult) -> None:
+        now = self._clock()
+        with self._lock:
+            if result.safe_stop_begins:
+                self._pending = dict.fromkeys(self._parts, "not tried yet")
+                self._next_s, self._since_s, self._escalated = now, now, False
+                self.confirmed_after_s = None
+            if not result.outputs.safe_stop:
+                if self._pending:  # the chain closed first: the Aborting action confirms the rest
+                    log.warning("safe_stop_left_unconfirmed", unconfirmed=dict(self._pending))
+                    self._pending = {}
+                return
+            if not self._pending or now < self._next_s:
+                return
+            pending = list(self._pending)
+        errors: dict[str, str] = {}
+        for name in pending:
+            if name in self._parts:
+                errors.update(self._try(name, self._parts[name]))
+        if "drives" in errors and (not self._escalated or "sto request" in pending):
+            # The drives did not confirm: the next layer, the STO request and the belt stop.
+            escalation = self._try("sto request", self._request_sto) if self._request_sto is not None else {}
+            if "belt" not in errors and "belt" not in pending:
+                escalation.update(self._try("belt", self._parts["belt"]))
+            errors.update(escalation)
+            self._escalated = "sto request" not in escalation
+            log.error("safe_stop_escalated", sto_requested=self._request_sto is not None and self._escalated,
+                      errors=errors)
+        with self._lock:
+            first = all(v == "not tried yet" for v in self._pending.values())
+            self._pending = errors
+            self._next_s = now + self.retry_s
+            if not errors:
+                self.confirmed_after_s = self._clock() - self._since_s
+        if errors:
+            if first:
+                log.error("safe_stop_not_confirmed", unconfirmed=errors)
+            raise SupervisorError("safe stop not confirmed: " + "; ".join(f"{k}: {v}" for k, v in errors.items()))
+        if not first:
+            log.warning("safe_stop_confirmed_after_retries", seconds=round(self.confirmed_after_s, 3))
+
+    @staticmethod
+    def _try(name: str, action: Callable[[], None]) -> dict[str, str]:
+        try:
+            action()
+        except Exception as err:  # any failure of a stop is "not confirmed"
+            return {name: f"{type(err).__name__}: {err}"}
+        return {}
 
 
 @dataclass
@@ -341,9 +403,11 @@ class InterlockLoop:
         if self._apply is not None:
             try:
                 self._apply(result)
-            except Exception as err:
-                self.stats.last_error = f"outputs failed: {err}"
-                log.error("interlock_outputs_failed", error=str(err))
+            except Exception as err:  # logged when it changes (a retried stop fails every retry)
+                error = f"outputs failed: {err}"
+                if error != self.stats.last_error:
+                    log.error("interlock_outputs_failed", error=str(err))
+                self.stats.last_error = error
         for command in result.commands:
             try:
                 self.machine.command(command, source="interlock", reason=result.reason)

@@ -187,3 +187,13 @@ def test_pads_holding_an_item_flagged_at_the_place_name_that_item():
     two = flagged + [{"item_id": "item-4", "attention": {"step": "pick", "reason": "pick failed"}}]
     unknown = findings_for(state="Aborted", inputs=_inputs(vacuum=[True] * 4), flagged_items=two)[0]
     assert "does not expect" in unknown["what"] and "cellctl resolve ITEM" in unknown["do"]
+
+
+def test_a_stop_that_is_not_confirmed_comes_first_and_names_the_drives():
+    unconfirmed = {"drives": "StopNotConfirmedError: servo: stop not confirmed on S2, E1 within 0.25 s",
+                   "abort": "quick stop not confirmed: servo: stop not confirmed on S2, E1 within 0.25 s"}
+    findings = findings_for(state="Aborting", inputs=_inputs(estop_healthy=False), unconfirmed_stops=unconfirmed)
+    assert findings[0]["what"].startswith("Safe stop not confirmed (abort)")
+    assert "stop not confirmed on S2, E1" in findings[1]["what"] and "Keep out of the cell" in findings[1]["do"]
+    assert "STO request" in findings[1]["do"]
+    assert any("E-stop chain is open" in f["what"] for f in findings[2:])

@@ -280,27 +280,67 @@ def test_config_is_checked():
     assert FAIL_SAFE.estop_chain_closed is False
 
 
-def test_device_outputs_act_once_and_try_both():
-    from cellctl.supervisor.interlocks import device_outputs
+def test_the_safe_stop_is_retried_until_confirmed_and_escalated_when_the_drives_do_not_confirm():
+    """Pure error path (the drives' real failures are in tests/cellctl/cell/test_stops.py)."""
+    from cellctl.supervisor.interlocks import SafeStop
 
     done = []
+    drives_fail = [True]
+    clock = [0.0]
 
     def quick_stop():
         done.append("quick_stop")
-        raise OSError("CAN bus-off")
+        if drives_fail[0]:
+            raise OSError("CAN bus-off")
 
-    def conveyor_stop():
-        done.append("conveyor_stop")
-
+    safe_stop = SafeStop(quick_stop, lambda: done.append("conveyor_stop"),
+                         request_sto=lambda: done.append("sto_request"), retry_s=0.1, clock=lambda: clock[0])
     machine, inputs, loop, _ = cell(S.EXECUTE)
-    loop._apply = device_outputs(quick_stop, conveyor_stop)
+    loop._apply = safe_stop
     loop.tick()
     inputs.snapshot = ESTOP
     loop.tick()
-    loop.tick()
-    assert done == ["quick_stop", "conveyor_stop"]  # once, and the belt despite the drive error
-    assert "safe stop incomplete: quick_stop: CAN bus-off" in loop.stats.last_error
+    # Both parts at once (the belt despite the drive error), then the next layer: the STO request.
+    assert done == ["quick_stop", "conveyor_stop", "sto_request"]
+    assert "safe stop not confirmed: drives: OSError: CAN bus-off" in loop.stats.last_error
     assert machine.state is S.ABORTING  # the command went out even though an output failed
+    assert list(safe_stop.unconfirmed) == ["drives"]
+    loop.tick()  # within retry_s: nothing again
+    assert done == ["quick_stop", "conveyor_stop", "sto_request"]
+    clock[0] = 0.15
+    loop.tick()  # retried: only what is not confirmed; STO was requested already
+    assert done[3:] == ["quick_stop"] and list(safe_stop.unconfirmed) == ["drives"]
+    drives_fail[0] = False
+    clock[0] = 0.3
+    loop.tick()
+    assert done[4:] == ["quick_stop"] and safe_stop.unconfirmed == {}
+    assert safe_stop.confirmed_after_s == pytest.approx(0.3)
+    clock[0] = 0.5
+    loop.tick()  # confirmed: a still open chain asks for nothing more
+    assert len(done) == 5
+    loop.close()
+
+
+def test_a_confirmed_safe_stop_acts_once_and_a_closed_chain_ends_the_retries():
+    from cellctl.supervisor.interlocks import SafeStop
+
+    done = []
+    clock = [0.0]
+
+    def belt_refuses():
+        done.append("conveyor_stop")
+        raise OSError("exception code 4")
+
+    safe_stop = SafeStop(lambda: done.append("quick_stop"), belt_refuses, retry_s=0.1, clock=lambda: clock[0])
+    machine, inputs, loop, _ = cell(S.EXECUTE)
+    loop._apply = safe_stop
+    inputs.snapshot = ESTOP
+    loop.tick()
+    assert done == ["quick_stop", "conveyor_stop"] and list(safe_stop.unconfirmed) == ["belt"]
+    inputs.snapshot = OK
+    clock[0] = 0.2
+    loop.tick()  # the chain closed: the Aborting action confirms the rest, not the interlocks
+    assert done == ["quick_stop", "conveyor_stop"] and safe_stop.unconfirmed == {}
     loop.close()
 
 
