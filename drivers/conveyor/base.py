@@ -355,8 +355,8 @@ class ConveyorDriver(ABC):
             self._belt_commanded = False
             try:
                 self._write_control(run=False, reverse=False, fault_reset=False, deadline=time.monotonic() + self.config.timeout_s)
-            except Exception:
-                pass
+            except Exception as stop_error:  # the drive's watchdog is left to stop the belt: say so
+                self._log.error("conveyor_stop_after_error_failed", error=str(stop_error))
             raise
         moved = self._travel_mm(start, final)
         self._log.info("conveyor_indexed", requested_mm=distance_mm, moved_mm=round(moved, 1))
@@ -469,7 +469,7 @@ class ConveyorDriver(ABC):
                 self._write_control(run=False, reverse=False, fault_reset=False, deadline=time.monotonic() + self.config.timeout_s)
                 if self.config.register_map.stop_at_eye is not None:
                     self._write_stop_at_eye(0, time.monotonic() + self.config.timeout_s)
-            except Exception:
-                pass
+            except Exception as stop_error:  # the drive's watchdog is left to stop the belt: say so
+                self._log.error("conveyor_stop_after_error_failed", error=str(stop_error))
             raise
         return status
