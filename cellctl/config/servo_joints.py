@@ -4,7 +4,7 @@ The arm file (``config/arm.yaml``, :class:`~cellctl.kinematics.config.ArmConfig`
 holds each joint's range (``min_deg``, ``max_deg``) and rated speed
 (``speed_max_rad_s``); the trajectories are planned within them.  The servo
 link checks every commanded sample against its own copy (``min_rad``,
-``max_rad``, ``max_velocity_rad_s`` of :class:`drivers.servo.config.JointConfig`:
+``max_rad``, ``max_velocity_rad_s`` of :class:`drivers.servo.config.DriveJointConfig`:
 drivers stand alone and cannot read the arm).  When the cell config is loaded
 that copy is derived from the arm where the servo section gives no ``joints``,
 and checked against it where it does: a range or speed that disagrees is a

@@ -4,7 +4,7 @@
   (path + SHA-256), recognitions, pick/place steps, boxes, PackML transitions;
   restart recovery (:meth:`Ledger.recover`).
 * :mod:`~cellctl.ledger.records` -- the frozen records it hands out
-  (:class:`ItemRecord`, :class:`StepRecord`, :class:`Recognition`).
+  (:class:`ItemRecord`, :class:`StepRecord`, :class:`RecognitionRecord`).
 * :mod:`~cellctl.ledger.database` -- the SQLite file: what is refused, the
   one-writer lock, migrations, write transactions (:class:`LedgerError`).
 * :mod:`~cellctl.ledger.recorder` -- :class:`TransitionRecorder`, the machine
@@ -24,7 +24,7 @@ from pathlib import Path
 from cellctl.ledger.lifecycle import ItemState, ItemTransitionError
 from cellctl.ledger.api import Ledger, sha256_file
 from cellctl.ledger.database import LedgerError
-from cellctl.ledger.records import ItemRecord, Recognition, StepRecord
+from cellctl.ledger.records import ItemRecord, RecognitionRecord, StepRecord
 from cellctl.ledger.recorder import TransitionRecorder
 
 
@@ -33,6 +33,6 @@ def default_ledger_path() -> Path:
 
 
 __all__ = [
-    "ItemRecord", "ItemState", "ItemTransitionError", "Ledger", "LedgerError", "Recognition",
+    "ItemRecord", "ItemState", "ItemTransitionError", "Ledger", "LedgerError", "RecognitionRecord",
     "StepRecord", "TransitionRecorder", "default_ledger_path", "sha256_file",
 ]

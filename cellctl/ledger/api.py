@@ -65,7 +65,7 @@ from cellctl.ledger.lifecycle import (
 )
 from cellctl.ledger.records import (
     ItemRecord,
-    Recognition,
+    RecognitionRecord,
     StepRecord,
     recognition_from_row,
     step_from_row,
@@ -511,7 +511,7 @@ class Ledger:
         return [step_from_row(row) for row in rows]
 
     @damage_is_ledger_error()
-    def recognitions(self, item_id: str) -> list[Recognition]:
+    def recognitions(self, item_id: str) -> list[RecognitionRecord]:
         with self._lock:
             rows = self._db.execute(
                 "SELECT * FROM recognitions WHERE item_id=? ORDER BY iteration", (item_id,)

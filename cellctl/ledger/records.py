@@ -4,7 +4,7 @@ The records are read from the rows of ``items``, ``steps`` and
 ``recognitions`` (:mod:`cellctl.ledger.schema`); they never write.
 :meth:`ItemRecord.as_dict` is the JSON shape of ``cellctl items --json``.
 
->>> pose = Recognition(1, 1.5, -2.0, 683.0, 12.0, 0.91, True, 40.0, "2026-01-01T00:00:00.000Z")
+>>> pose = RecognitionRecord(1, 1.5, -2.0, 683.0, 12.0, 0.91, True, 40.0, "2026-01-01T00:00:00.000Z")
 >>> record = ItemRecord("item-1", ItemState.HELD, "t0", "t1", None, None, None, None, None, None, None,
 ...                     None, None, None, current_step=None, pose=pose)
 >>> data = record.as_dict()
@@ -22,7 +22,7 @@ from cellctl.ledger.lifecycle import ItemState
 
 
 @dataclass(frozen=True)
-class Recognition:
+class RecognitionRecord:
     """One recognition of an item (one iteration of the approach loop)."""
 
     iteration: int
@@ -70,7 +70,7 @@ class ItemRecord:
     #: The open step, if any.
     current_step: str | None
     #: The latest recognition, if any.
-    pose: Recognition | None
+    pose: RecognitionRecord | None
     #: The box set ``box`` belongs to (``cellctl boxes exchange`` starts a new one).
     box_set: int | None = None
 
@@ -96,7 +96,7 @@ def step_from_row(row: sqlite3.Row) -> StepRecord:
                       row["outcome"], row["detail"])
 
 
-def recognition_from_row(row: sqlite3.Row) -> Recognition:
-    """A row of ``recognitions`` as a :class:`Recognition`."""
-    return Recognition(row["iteration"], row["x_mm"], row["y_mm"], row["z_mm"], row["theta_deg"],
+def recognition_from_row(row: sqlite3.Row) -> RecognitionRecord:
+    """A row of ``recognitions`` as a :class:`RecognitionRecord`."""
+    return RecognitionRecord(row["iteration"], row["x_mm"], row["y_mm"], row["z_mm"], row["theta_deg"],
                        row["fitness"], bool(row["found"]), row["elapsed_ms"], row["recognized_at"])

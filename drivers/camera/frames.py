@@ -1,7 +1,7 @@
 """Frames of the cameras and the checks every frame passes.
 
 A backend hook returns a :class:`RawFrame`; :class:`~drivers.camera.interface.Camera`
-checks it (:func:`check_image`: 8-bit BGR ``(H, W, 3)`` of the configured
+checks it (:func:`check_frame`: 8-bit BGR ``(H, W, 3)`` of the configured
 size, else ProtocolError) and turns it into a :class:`Frame`.
 
 Black and frozen frames (what the supervisor acts on)
@@ -111,7 +111,7 @@ def is_black(image: np.ndarray, mean_max: float = BLACK_MEAN_MAX, peak_max: floa
     return float(np.percentile(sample, 99.5)) <= peak_max
 
 
-def check_image(image: Any, *, device: str, image_size: tuple[int, int] | None) -> np.ndarray:
+def check_frame(image: Any, *, device: str, image_size: tuple[int, int] | None) -> np.ndarray:
     """Return ``image`` if it is uint8 BGR of ``image_size`` (width, height), else ProtocolError."""
     if not isinstance(image, np.ndarray):
         raise ProtocolError(f"backend returned {type(image).__name__}, not an image", device=device)

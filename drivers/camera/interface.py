@@ -38,7 +38,7 @@ from drivers.camera.frames import (
     Frame,
     FrozenFrameError,
     RawFrame,
-    check_image,
+    check_frame,
     is_black,
 )
 from drivers.camera.worker import CallWorker
@@ -212,7 +212,7 @@ class Camera(ABC):
             pass
 
     def _accept(self, raw: RawFrame) -> Frame:
-        image = check_image(raw.image, device=self.name, image_size=self.image_size)
+        image = check_frame(raw.image, device=self.name, image_size=self.image_size)
         checksum = zlib.crc32(np.ascontiguousarray(image).data)
         last = self._last
         black = is_black(image, self.black_mean_max, self.black_peak_max)

@@ -27,7 +27,7 @@ from drivers.servo.cia402 import JointScale
 JOINT_NAMES = ("S1", "S2", "S3", "E1", "E2", "W1", "W2")
 
 
-class JointConfig(BaseModel):
+class DriveJointConfig(BaseModel):
     """One PA-10 joint drive: CANopen node, encoder units, limits (radians)."""
 
     model_config = ConfigDict(extra="forbid")
@@ -41,7 +41,7 @@ class JointConfig(BaseModel):
     max_velocity_rad_s: float = Field(gt=0)
 
     @model_validator(mode="after")
-    def _range(self) -> "JointConfig":
+    def _range(self) -> "DriveJointConfig":
         if not self.min_rad < self.max_rad:
             raise ValueError(f"joint {self.name}: min_rad must be below max_rad")
         return self
@@ -100,7 +100,7 @@ class ServoConfig(BaseModel):
     # Real seconds within which every drive's statusword must confirm a quick stop (quick_stop()).
     quick_stop_confirm_s: float = Field(0.25, gt=0, le=5)
     following_error_window_rad: float = Field(0.05, gt=0)  # 0x6065
-    joints: list[JointConfig] = Field(default_factory=lambda: [JointConfig(**j) for j in _DEFAULT_JOINTS])
+    joints: list[DriveJointConfig] = Field(default_factory=lambda: [DriveJointConfig(**j) for j in _DEFAULT_JOINTS])
 
     @model_validator(mode="after")
     def _check(self) -> "ServoConfig":
