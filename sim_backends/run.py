@@ -34,42 +34,29 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import signal
-import subprocess
-import sys
 import tempfile
 import threading
 import time
-import urllib.request
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 
 from cellctl.config.cell import load_cell_config
-from cellctl.config.loader import load_yaml
-from cellctl.errors import CellError, ConfigError, SupervisorError
+from cellctl.errors import ConfigError
 from cellctl.ledger import ItemState
 from cellctl.logs import get_logger
+from sim_backends.harness.configs import RELAXED_TIMEOUTS, daemon_config, run_config
+from sim_backends.harness.feeder import CLOTHS, ENTRY_Y_MM, FEED_CLEAR_Y_MM, Feeder
+from sim_backends.harness.processes import SimProcess, die_with_parent
+from sim_backends.harness.report import PAD_HEADING_AT_ZERO_DEG, TruthGeometry, iso_s, plant_box_index, wrap_deg, wrap_half
+
+#: Importable here for the callers of ``sim run``'s pieces (the soak, bench/, the daemon tests).
+__all__ = ["CLOTHS", "ENTRY_Y_MM", "FEED_CLEAR_Y_MM", "RELAXED_TIMEOUTS", "Feeder", "ItemReport", "RunOptions",
+           "RunReport", "SimProcess", "daemon_config", "die_with_parent", "run_config", "run_simulation"]
 
 log = get_logger("sim.run")
-
-ENTRY_Y_MM = -1500.0
-# The next item is fed once no item on the belt is upstream of this line
-# (y, world): the previous one has been indexed to the pick station.
-FEED_CLEAR_Y_MM = -300.0
-CLOTHS = 12
-RELAXED_TIMEOUTS = {
-    "io": {"timeout_s": 1.0, "watchdog_s": 3.0, "keepalive_period_s": 0.3},
-    "conveyor": {"timeout_s": 1.5, "comm_timeout_s": 2.0},
-    "servo": {"heartbeat_timeout_s": 2.0, "sdo_timeout_s": 1.0, "connect_timeout_s": 10.0,
-              "following_error_window_rad": 0.2},
-}
-PAD_HEADING_AT_ZERO_DEG = 180.0  # pads 1→2 point along −x_H; x_H = world x at θ = 0
-
 
 @dataclass
 class RunOptions:
@@ -161,271 +148,6 @@ class RunReport:
         }
 
 
-# -- the simulator subprocess -------------------------------------------------------
-
-
-class SimProcess:
-    """``cellctl sim serve`` in a subprocess; ``urls`` from its JSON line."""
-
-    def __init__(self, config_path: Path, speed: float, log_path: Path, timeout_s: float = 120.0) -> None:
-        self._log = open(log_path, "wb")
-        command = [sys.executable, "-m", "cellctl", "sim", "serve", "--config", str(config_path), "--speed", repr(speed)]
-        self.process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=self._log, stdin=subprocess.DEVNULL,
-                                        preexec_fn=_die_with_parent)
-        self.urls: dict[str, Any] = {}
-        try:
-            self.urls = self._read_line(timeout_s)
-        except BaseException:
-            self.close()
-            raise
-
-    def _read_line(self, timeout_s: float) -> dict[str, Any]:
-        box: dict[str, Any] = {}
-
-        def read() -> None:
-            box["line"] = self.process.stdout.readline()
-
-        reader = threading.Thread(target=read, name="cellctl-sim-run-serve-line", daemon=True)
-        reader.start()
-        reader.join(timeout_s)
-        line = box.get("line", b"")
-        if not line:
-            code = self.process.poll()
-            raise SupervisorError(f"`cellctl sim serve` gave no URLs within {timeout_s:g} s"
-                                  + (f" (exit code {code}; see {self._log.name})" if code is not None else ""))
-        try:
-            urls = json.loads(line)
-        except ValueError as err:
-            raise SupervisorError(f"`cellctl sim serve` printed {line[:200]!r}, not its JSON line") from err
-        if urls.get("missing"):
-            raise SupervisorError(f"simulated services missing: {', '.join(urls['missing'])}")
-        return urls
-
-    def get(self, path: str, timeout_s: float = 5.0) -> Any:
-        with urllib.request.urlopen(self.urls["cameras"] + path, timeout=timeout_s) as reply:
-            return json.loads(reply.read())
-
-    def post(self, path: str, body: dict[str, Any], timeout_s: float = 5.0) -> Any:
-        request = urllib.request.Request(self.urls["cameras"] + path, data=json.dumps(body).encode(),
-                                         headers={"Content-Type": "application/json"}, method="POST")
-        with urllib.request.urlopen(request, timeout=timeout_s) as reply:
-            return json.loads(reply.read())
-
-    def delete(self, path: str, timeout_s: float = 5.0) -> Any:
-        request = urllib.request.Request(self.urls["cameras"] + path, method="DELETE")
-        with urllib.request.urlopen(request, timeout=timeout_s) as reply:
-            return json.loads(reply.read())
-
-    def truth(self) -> dict[str, Any]:
-        return self.get("/truth")
-
-    def close(self) -> None:
-        process = self.process
-        if process.poll() is None:
-            process.send_signal(signal.SIGTERM)
-            try:
-                process.wait(15.0)
-            except subprocess.TimeoutExpired:
-                process.kill()
-                process.wait(5.0)
-        if process.stdout is not None:
-            process.stdout.close()
-        self._log.close()
-
-
-def _die_with_parent() -> None:
-    """In the child: SIGTERM when the parent dies (Linux prctl PR_SET_PDEATHSIG),
-    so a killed run never leaves a simulator behind."""
-    try:
-        import ctypes
-
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)
-    except (OSError, AttributeError):
-        pass
-
-
-def run_config(options: RunOptions, folder: Path) -> Path:
-    """A copy of the cell config for this run: no start-up items, the run's seed,
-    illuminance and ledger/photo folders; relative paths made absolute."""
-    source = Path(options.config)
-    data = load_yaml(source)
-    if not isinstance(data, dict):
-        raise ConfigError(f"{source}: expected a mapping at the top level")
-    base = source.resolve().parent
-    sim = dict(data.get("sim") or {})
-    sim["items"] = []
-    sim["seed"] = options.seed
-    sim["speed"] = options.speed
-    if options.lux is not None:
-        sim["lighting"] = {**(sim.get("lighting") or {}), "lux": float(options.lux)}
-    data["sim"] = sim
-    cameras = dict(data.get("cameras") or {})
-    if "calibration" in cameras and not Path(cameras["calibration"]).is_absolute():
-        cameras["calibration"] = str(base / cameras["calibration"])
-    data["cameras"] = cameras
-    if data.get("arm_file") and not Path(data["arm_file"]).is_absolute():
-        data["arm_file"] = str(base / data["arm_file"])
-    if options.relaxed_timeouts:
-        # A shared 2-core CI machine stalls either process for tenths of a second:
-        # the link timeouts of a real cell would abort the run for nothing.
-        for key, values in RELAXED_TIMEOUTS.items():
-            data[key] = {**(data.get(key) or {}), **values}
-    cycle = dict(data.get("cycle") or {})
-    cycle["ledger"] = str(folder / "ledger.sqlite3")
-    cycle["photo_dir"] = str(folder / "photos")
-    data["cycle"] = cycle
-    import yaml
-
-    path = folder / "cell.run.yaml"
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
-    return path
-
-
-def daemon_config(run_config_path: Path, urls: dict[str, Any], folder: Path) -> Path:
-    """A copy of a run config (:func:`run_config`) for ``cellctl daemon``: every
-    device address taken from the ``urls`` of ``cellctl sim serve``, so the
-    daemon, in its own process, reaches the simulated devices over the real
-    protocols (Modbus TCP, SLCAN on a pty, the frame server over HTTP)."""
-    import yaml
-
-    data = load_yaml(run_config_path)
-    data["conveyor"] = {**data.get("conveyor", {}), "url": urls["conveyor"]}
-    data["io"] = {**data.get("io", {}), "url": urls["io"]}
-    interface, _, channel = str(urls["servo"]).partition("://")
-    data["servo"] = {**data.get("servo", {}), "interface": interface, "channel": channel}
-    cameras = dict(data.get("cameras") or {})
-    cameras["devices"] = {name: {**device, "source": urls["cameras"]} if device.get("backend") == "sim" else device
-                          for name, device in (cameras.get("devices") or {}).items()}
-    data["cameras"] = cameras
-    path = folder / "cell.daemon.yaml"
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
-    return path
-
-
-# -- feeding and ground truth ----------------------------------------------------
-
-
-class Feeder:
-    """Puts the run's items on the belt one at a time and makes them slip after
-    their model photo (see the module docstring)."""
-
-    def __init__(self, sim: SimProcess, options: RunOptions, ledger_items: Callable[[], list]) -> None:
-        self.sim = sim
-        self.options = options
-        self.ledger_items = ledger_items
-        self.rng = np.random.default_rng([options.seed, 5])
-        self.fed: list[dict[str, Any]] = []
-        self._pending: dict[str, Any] | None = None
-        self.slipped: set[str] = set()
-        self.error = ""
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="cellctl-sim-run-feeder", daemon=True)
-
-    def start(self) -> "Feeder":
-        self._thread.start()
-        return self
-
-    def stop(self) -> None:
-        self._stop.set()
-        self._thread.join(10.0)
-
-    def _run(self) -> None:
-        while not self._stop.wait(0.2):
-            try:
-                self.step()
-            except (OSError, ValueError, CellError) as err:  # the simulator went away, or the ledger closed
-                self.error = f"feeder: {err}"
-                log.warning("feeder_error", error=str(err))
-
-    def step(self) -> None:
-        truth = self.sim.truth()
-        on_belt = [i for i in truth["items"] if i["state"] == "on_belt"]
-        known = {i["id"] for i in truth["items"]}
-        if self._pending is not None and self._pending["id"] in known:
-            # The server took it, though its reply was lost (a stalled process).
-            self.fed.append(self._pending)
-            self._pending = None
-        if (len(self.fed) < self.options.items and self._pending is None
-                and not any(i["y_mm"] < FEED_CLEAR_Y_MM for i in on_belt)):
-            number = len(self.fed) + 1
-            cloth = (number - 1) % CLOTHS
-            self._pending = {"cloth": cloth, "id": f"run-{number:02d}-cloth{cloth + 1:02d}",
-                             "x_mm": -700.0 + float(self.rng.uniform(-20, 20)), "y_mm": ENTRY_Y_MM,
-                             "theta_deg": float(self.rng.uniform(-15, 15)), "number": number, "slip": None}
-        if self._pending is not None:
-            spec = {k: self._pending[k] for k in ("cloth", "id", "x_mm", "y_mm", "theta_deg")}
-            self.sim.post("/items", spec)
-            self.fed.append(self._pending)
-            self._pending = None
-        # Slip (and the wrong-item swap) once the item's model photo is taken.
-        records = self.ledger_items()
-        for number, record in enumerate(records, start=1):
-            if number > len(self.fed) or record.item_id in self.slipped:
-                continue
-            if record.state.value == "arrived":
-                continue
-            fed = self.fed[number - 1]
-            item = next((i for i in truth["items"] if i["id"] == fed["id"]), None)
-            self.slipped.add(record.item_id)
-            if item is None or item["state"] != "on_belt":
-                continue
-            dx = float(self.rng.uniform(-1, 1)) * self.options.slip_mm
-            dtheta = float(self.rng.uniform(-1, 1)) * self.options.slip_deg
-            change: dict[str, Any] = {"x_mm": item["x_mm"] + dx, "theta_deg": item["theta_deg"] + dtheta}
-            if number in self.options.wrong_items:
-                change["cloth"] = (fed["cloth"] + CLOTHS // 2) % CLOTHS
-            self.sim.post(f"/items/{fed['id']}", change)
-            fed["slip"] = {"dx_mm": dx, "dtheta_deg": dtheta, "theta_at_photo_deg": item["theta_deg"]}
-
-
-class TruthGeometry:
-    """Where Σ_M of an item really is (world frame), from the plant's truth."""
-
-    def __init__(self, config, seed: int) -> None:
-        from sim_backends.camera_server import CellGeometry, model_camera_pose
-        from sim_backends.scene import RenderCamera, benchmark_items
-
-        calibration = config.camera_calibration()
-        self.model_cam = RenderCamera.from_config(
-            calibration.model, model_camera_pose(calibration.model.belt_distance_mm, CellGeometry()))
-        self.cloths = benchmark_items(seed=seed)
-
-    def model_origin_at_grab(self, model_path: str, cloth: int, item: dict[str, Any]) -> tuple[float, float, float]:
-        """(x, y, heading of x_M) of Σ_M at the grab, world frame (mm, degrees)."""
-        from cellctl.vision.photomodel import PhotoModel
-        from sim_backends.scene import PlacedItem
-        from sim_backends.scene.truth import model_frame_in_world
-
-        view = item["model_view"]
-        at_photo = PlacedItem(self.cloths[cloth], x_mm=view["x_mm"], y_mm=view["y_mm"], theta_deg=view["theta_deg"])
-        x, y, theta = item["grab"]["item_mm_deg"]
-        at_grab = PlacedItem(self.cloths[cloth], x_mm=x, y_mm=y, theta_deg=theta)
-        origin_px = PhotoModel.load(model_path).origin_px
-        T_world_M = model_frame_in_world(self.model_cam, origin_px, at_photo)
-        T_item_M = np.linalg.inv(at_photo.T_world_item) @ T_world_M
-        T = at_grab.T_world_item @ T_item_M
-        return float(T[0, 3]), float(T[1, 3]), math.degrees(math.atan2(T[1, 0], T[0, 0]))
-
-
-def _wrap_half(angle: float) -> float:
-    return (angle + 90.0) % 180.0 - 90.0
-
-
-def _wrap_deg(angle: float) -> float:
-    return (angle + 180.0) % 360.0 - 180.0
-
-
-def _plant_box_index(box, centres: list[tuple[float, float, float]]) -> int | None:
-    """The plant's box under a configured box (nearest opening centre within 50 mm)."""
-    best = min(range(len(centres)), key=lambda i: math.hypot(centres[i][0] - box.x_mm, centres[i][1] - box.y_mm))
-    cx, cy, _ = centres[best]
-    return best if math.hypot(cx - box.x_mm, cy - box.y_mm) <= 50.0 else None
-
-
-def _iso_s(text: str | None) -> float | None:
-    return datetime.fromisoformat(text).timestamp() if text else None
-
-
 # -- the run ---------------------------------------------------------------------
 
 
@@ -504,7 +226,7 @@ def run_simulation(options: RunOptions, progress: Callable[[int, int, str], None
         feeder = None
         controller.stop_cycle()  # the last item's cycle ends (its times are kept)
         centres = [box_centre_mm(i) for i in range(BOX_COUNT)]
-        boxes = {b.name: _plant_box_index(b, centres) for b in config.cycle.boxes}
+        boxes = {b.name: plant_box_index(b, centres) for b in config.cycle.boxes}
         report.items = _item_reports(controller, feeder_done, truth, boxes, options)
         report.extra_ledger_records = max(0, len(controller.ledger.items()) - len(feeder_done.fed))
         (folder / "report.json").write_text(json.dumps(
@@ -544,21 +266,21 @@ def _item_reports(controller, feeder: Feeder, truth: dict[str, Any], boxes: dict
             # carried with the item from its photo pose (sim_backends.scene.truth).
             mx, my, mheading = truth_geometry.model_origin_at_grab(record.model_path, fed["cloth"], item)
             cx, cy, _ = grab["pads_centre_mm"]
-            truth_world = [round(mx, 2), round(my, 2), round(_wrap_deg(mheading), 2)]
+            truth_world = [round(mx, 2), round(my, 2), round(wrap_deg(mheading), 2)]
             error_mm = math.hypot(cx - mx, cy - my)
             # The hand's x axis (pads 1→2 point along −x_H) against Σ_M's x axis.
             # Modulo a half turn: the pad square and the drop are the same turned by 180°
             # (cellctl.cell.vision.half_turn).
-            error_deg = _wrap_half(grab["pads_heading_deg"] - PAD_HEADING_AT_ZERO_DEG - mheading)
+            error_deg = wrap_half(grab["pads_heading_deg"] - PAD_HEADING_AT_ZERO_DEG - mheading)
         times = cycle.item_times.get(record.item_id, {}) if record is not None else {}
-        arrived, finished = (_iso_s(record.arrived_at), _iso_s(record.finished_at)) if record is not None else (None, None)
+        arrived, finished = (iso_s(record.arrived_at), iso_s(record.finished_at)) if record is not None else (None, None)
         recognitions = len(controller.ledger.recognitions(record.item_id)) if record is not None else 0
         out.append(ItemReport(
             number=number, plant_id=fed["id"], cloth=fed["cloth"], ledger_id=record.item_id if record else None,
             expected=expected, ledger_state=record.state.value if record else None, ledger_box=ledger_box,
             reject_reason=record.reject_reason if record else None, plant_state=plant_state, plant_box=item.get("box"),
             placed_in_own_box=placed,
-            recognized_world=[round(pick.x_mm, 2), round(pick.y_mm, 2), round(_wrap_deg(pick.yaw_deg), 2)] if pick else None,
+            recognized_world=[round(pick.x_mm, 2), round(pick.y_mm, 2), round(wrap_deg(pick.yaw_deg), 2)] if pick else None,
             truth_world=truth_world,
             pick_error_mm=round(error_mm, 2) if error_mm is not None else None,
             pick_theta_error_deg=round(error_deg, 2) if error_deg is not None else None,

@@ -52,7 +52,7 @@ class CellOptions:
     speed_fraction: float | None = None
 
 
-def has_cameras(config: CellConfig | None) -> bool:
+def config_names_cameras(config: CellConfig | None) -> bool:
     """True when the configuration names the model camera and the hand pair."""
     if config is None:
         return False
@@ -66,7 +66,7 @@ def build_cell(config: CellConfig | None, options: CellOptions) -> CellControlle
         return CellController(config, None, cycle=False, ledger_path=options.ledger_path, seed=options.seed)
     if config is None:
         raise ConfigError("the cell needs --config FILE to drive devices (or --dry-run for none)")
-    whole = options.cycle and options.servo and has_cameras(config)
+    whole = options.cycle and options.servo and config_names_cameras(config)
     if whole and options.ledger_path is None:
         raise ConfigError("the pick cycle needs the item ledger: drop --no-ledger (or run with --no-servo)")
     devices = build_devices(config, options.urls, speed=options.plant_speed, cameras=whole, servo=options.servo)

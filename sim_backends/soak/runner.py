@@ -1,14 +1,15 @@
 """``cellctl sim soak``: the whole simulated cell under a fault campaign.
 
 Processes: ``cellctl sim serve`` (the plant and every simulated device,
-:class:`sim_backends.run.SimProcess`) and ``cellctl daemon`` on a copy of the
+:class:`sim_backends.harness.processes.SimProcess`) and ``cellctl daemon``
+(:class:`~sim_backends.harness.processes.DaemonProcess`) on a copy of the
 config that points every driver at the simulator (Modbus TCP, SLCAN on a pty,
 the frame server over HTTP), ``--plant-speed K`` as the simulator's K.  This
 process is the world around the cell, in ONE thread (no shared state with
 either process but the sockets and the ledger file, read-only):
 
 * the feeder puts the items on the belt one at a time (as
-  :class:`sim_backends.run.Feeder`: the next when the previous has left the
+  :class:`sim_backends.harness.feeder.Feeder`: the next when the previous has left the
   section before the pick station; each slips a little after its model photo;
   every ``wrong_every``-th item is swapped for another cloth, to be rejected);
 * the fault scheduler injects the plan of :mod:`sim_backends.soak.schedule`
@@ -39,16 +40,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import signal
-import subprocess
-import sys
 import tempfile
 import threading
 import time
 import urllib.error
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 from typing import Any, Callable
@@ -57,17 +55,11 @@ import numpy as np
 
 from cellctl.errors import CellError, ConfigError, SupervisorError
 from cellctl.logs import get_logger
-from sim_backends.run import (
-    CLOTHS,
-    ENTRY_Y_MM,
-    FEED_CLEAR_Y_MM,
-    RunOptions,
-    SimProcess,
-    _die_with_parent,
-    _plant_box_index,
-    daemon_config,
-    run_config,
-)
+from sim_backends.harness.configs import daemon_config, run_config
+from sim_backends.harness.feeder import CLOTHS, ENTRY_Y_MM, FEED_CLEAR_Y_MM
+from sim_backends.harness.processes import DaemonProcess, SimProcess
+from sim_backends.harness.report import plant_box_index
+from sim_backends.run import RunOptions
 from sim_backends.soak.accounting import summarize
 from sim_backends.soak.profiles import PLANT_KINDS, Profile, get_profile
 from sim_backends.soak.schedule import PlannedFault, plan_faults
@@ -110,91 +102,6 @@ class SoakOptions:
     #: An operator intervention within this many plant seconds after a fault was
     #: settled is that fault's late consequence (e.g. a drive fault seen at the next move).
     late_plant_s: float = 30.0
-
-
-# -- the daemon subprocess ---------------------------------------------------------
-
-
-class DaemonProcess:
-    """``cellctl daemon`` on the soak's config; ready when its socket answers ``status``."""
-
-    def __init__(self, config_path: Path, folder: Path, ledger: Path, speed: float, number: int,
-                 timeout_s: float = 120.0) -> None:
-        from cellctl.daemon.client import ControlClient
-
-        self.socket = folder / "control.sock"
-        self.log_path = folder / f"daemon-{number:03d}.log"
-        self._log = open(self.log_path, "wb")
-        env = {k: v for k, v in os.environ.items() if k not in ("NOTIFY_SOCKET", "WATCHDOG_USEC", "WATCHDOG_PID",
-                                                                   "CELLCTL_SOCKET", "CELLCTL_TEST_HOOKS")}
-        env["PYTHONUNBUFFERED"] = "1"
-        command = [sys.executable, "-m", "cellctl", "daemon", "--config", str(config_path),
-                   "--socket", str(self.socket), "--audit", str(folder / "audit.jsonl"),
-                   "--ledger", str(ledger), "--plant-speed", repr(float(speed))]
-        self.process = subprocess.Popen(command, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                        env=env, preexec_fn=_die_with_parent)
-        self.client = ControlClient(self.socket, timeout_s=10.0)
-        try:
-            self._wait_ready(timeout_s)
-        except BaseException:
-            self.kill()
-            raise
-
-    def _wait_ready(self, timeout_s: float) -> None:
-        deadline = time.monotonic() + timeout_s
-        while True:
-            code = self.process.poll()
-            if code is not None:
-                raise SupervisorError(f"the daemon exited with code {code} during start-up; see {self.log_path}")
-            try:
-                self.status()
-                return
-            except CellError:
-                if time.monotonic() > deadline:
-                    raise SupervisorError(f"the daemon did not answer within {timeout_s:g} s; see {self.log_path}")
-                time.sleep(0.2)
-
-    def alive(self) -> bool:
-        return self.process.poll() is None
-
-    def call(self, request: dict[str, Any], timeout_s: float = 10.0) -> dict[str, Any]:
-        try:
-            return self.client.call(request, timeout_s=timeout_s)
-        except CellError:
-            self.client.close()  # a fresh connection next time
-            raise
-
-    def status(self) -> dict[str, Any]:
-        return self.call({"cmd": "status"})["status"]
-
-    def command(self, command_name: str, wait_s: float = 0.0, **fields: Any) -> dict[str, Any]:
-        """A command; with ``wait_s`` its completion (``outcome`` done/failed/timeout)."""
-        reply = self.call({"cmd": command_name, **fields})
-        serial = reply.get("serial")
-        if wait_s and serial:
-            return self.call({"cmd": "wait", "serial": int(serial), "timeout_s": float(wait_s)}, timeout_s=wait_s + 5)
-        return reply
-
-    def kill(self) -> None:
-        """SIGKILL, as a crash would."""
-        self.client.close()
-        if self.process.poll() is None:
-            self.process.send_signal(signal.SIGKILL)
-        self.process.wait(10.0)
-        self._log.close()
-
-    def terminate(self, timeout_s: float = 30.0) -> int:
-        """SIGTERM: the daemon's controlled stop."""
-        self.client.close()
-        if self.process.poll() is None:
-            self.process.send_signal(signal.SIGTERM)
-            try:
-                self.process.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait(5.0)
-        self._log.close()
-        return self.process.returncode
 
 
 # -- ledger, read-only ---------------------------------------------------------------
@@ -344,7 +251,7 @@ class Soak:
         from sim_backends.plant.items import BOX_COUNT, box_centre_mm
 
         centres = [box_centre_mm(i) for i in range(BOX_COUNT)]
-        self.box_index = {b.name: _plant_box_index(b, centres) for b in config.cycle.boxes}
+        self.box_index = {b.name: plant_box_index(b, centres) for b in config.cycle.boxes}
         previous = None
         if threading.current_thread() is threading.main_thread():
             # SIGTERM (a CI timeout, `kill`) ends the soak like Ctrl-C: processes closed, report written.

@@ -185,11 +185,13 @@ def shared_daemon(tmp_path_factory):
 class SimCell:
     """``cellctl sim serve`` (its own process) and a cell file for a daemon that
     reaches every simulated device over the real protocols
-    (:func:`sim_backends.run.daemon_config`).  ``speed``: the plant's clock rate;
+    (:func:`sim_backends.harness.configs.daemon_config`).  ``speed``: the plant's clock rate;
     pass ``--plant-speed`` with the same value to the daemon."""
 
     def __init__(self, folder: Path, *, speed: float = 1.0, seed: int = 0, **run_options) -> None:
-        from sim_backends.run import RunOptions, SimProcess, daemon_config, run_config
+        from sim_backends.harness.configs import daemon_config, run_config
+        from sim_backends.harness.processes import SimProcess
+        from sim_backends.run import RunOptions
 
         folder.mkdir(parents=True, exist_ok=True)
         options = RunOptions(config=REPO / "config" / "cell.sim.yaml", speed=speed, seed=seed, **run_options)

@@ -14,7 +14,7 @@ from cellctl.errors import InputError, SupervisorError
 from cellctl.supervisor.packml import STATE_COMPLETE, TRANSITIONS, Command, PackMLMachine, State
 
 
-def PackMLController(machine: PackMLMachine | None = None, *, devices=None) -> ApiController:
+def api_controller(machine: PackMLMachine | None = None, *, devices=None) -> ApiController:
     """The adapter on a cell that is not started (its acting states run in :func:`settle`)."""
     return ApiController(CellController(None, devices, cycle=False, machine=machine))
 
@@ -25,12 +25,12 @@ def settle(controller: ApiController, ticks: int = 5) -> None:
 
 
 def test_it_is_a_controller():
-    assert isinstance(PackMLController(), Controller)
+    assert isinstance(api_controller(), Controller)
 
 
 @pytest.mark.parametrize(("state", "command"), sorted((s, c) for (s, c) in TRANSITIONS if c is not Command.ABORT))
 def test_each_accepted_command_completes_in_the_state_it_leads_to(state, command):
-    controller = PackMLController(PackMLMachine(initial=state))
+    controller = api_controller(PackMLMachine(initial=state))
     serial = controller.command(command.name.lower())
     acting = TRANSITIONS[(state, command)]
     expected = acting if acting is State.EXECUTE else STATE_COMPLETE[acting]
@@ -40,7 +40,7 @@ def test_each_accepted_command_completes_in_the_state_it_leads_to(state, command
 
 
 def test_serials_increase_and_an_unticked_command_times_out():
-    controller = PackMLController()
+    controller = api_controller()
     first = controller.command("reset")
     result = controller.wait(first, 0.05)
     assert result["outcome"] == "timeout" and result["state"] == "Resetting" and "Idle" in result["reason"]
@@ -52,7 +52,7 @@ def test_serials_increase_and_an_unticked_command_times_out():
 
 
 def test_a_command_superseded_by_another_is_reported_failed():
-    controller = PackMLController(PackMLMachine(initial=State.IDLE))
+    controller = api_controller(PackMLMachine(initial=State.IDLE))
     serial = controller.command("start")
     controller.machine.command(Command.ABORT, source="interlock", reason="E-stop chain open")
     settle(controller)
@@ -63,12 +63,12 @@ def test_a_command_superseded_by_another_is_reported_failed():
 
 def test_a_refused_command_raises_with_the_reason():
     with pytest.raises(SupervisorError, match="Start refused in state Stopped"):
-        PackMLController().command("start")
+        api_controller().command("start")
 
 
 @pytest.mark.parametrize("state", list(State))
 def test_estop_from_every_state_ends_aborted(state):
-    controller = PackMLController(PackMLMachine(initial=state))
+    controller = api_controller(PackMLMachine(initial=state))
     serial = controller.estop()
     settle(controller)
     assert controller.wait(serial, 1)["outcome"] == "done"
@@ -76,7 +76,7 @@ def test_estop_from_every_state_ends_aborted(state):
 
 
 def test_manual_motion_and_forcing_only_outside_production():
-    controller = PackMLController()
+    controller = api_controller()
     for call in (lambda: controller.jog(joint="S1", step_deg=1.0), lambda: controller.home(None),
                  lambda: controller.force_output("valve_1", True)):
         with pytest.raises(SupervisorError, match="unit mode Production"):
@@ -95,7 +95,7 @@ def test_manual_motion_and_forcing_only_outside_production():
 
 
 def test_controlled_stop_from_execute_stops_and_clears_outputs():
-    controller = PackMLController(PackMLMachine(initial=State.EXECUTE))
+    controller = api_controller(PackMLMachine(initial=State.EXECUTE))
     controller.cell._output_table["valve_1"] = True
     assert controller.controlled_stop(timeout_s=2) == "Stopped"
     assert not any(controller.io()["outputs"].values())
@@ -128,7 +128,7 @@ def recording_devices(calls: list[str]):
 
 def test_with_devices_the_acting_states_act_and_abort_keeps_the_valves():
     calls: list[str] = []
-    controller = PackMLController(PackMLMachine(initial=State.EXECUTE), devices=recording_devices(calls))
+    controller = api_controller(PackMLMachine(initial=State.EXECUTE), devices=recording_devices(calls))
     controller.command("abort")
     settle(controller)
     # Aborting: quick stop, belt stopped and confirmed; the valves untouched (a held item is not dropped).
@@ -155,7 +155,7 @@ def test_without_the_servo_link_manual_motion_is_refused_by_name():
     calls: list[str] = []
     devices = recording_devices(calls)
     devices.servo = None
-    controller = PackMLController(devices=devices)
+    controller = api_controller(devices=devices)
     controller.command("mode", mode="manual")
     with pytest.raises(SupervisorError, match="jogging refused: the servo link is not connected"):
         controller.jog(joint="S1", step_deg=1.0)
@@ -172,7 +172,7 @@ def test_estop_aborts_even_when_the_quick_stop_fails():
         raise DriverTimeoutError("no answer within 0.1 s", device="servo")
 
     devices.servo.quick_stop = broken_quick_stop
-    controller = PackMLController(PackMLMachine(initial=State.EXECUTE), devices=devices)
+    controller = api_controller(PackMLMachine(initial=State.EXECUTE), devices=devices)
     with pytest.raises(DriverTimeoutError):
         controller.estop()
     assert controller.machine.state is State.ABORTING

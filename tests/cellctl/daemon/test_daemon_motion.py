@@ -48,7 +48,9 @@ def absolute_encoder_cell(folder: Path) -> Path:
 
 @pytest.fixture
 def cell_daemon(tmp_path):
-    from sim_backends.run import RunOptions, SimProcess, daemon_config, run_config
+    from sim_backends.harness.configs import daemon_config, run_config
+    from sim_backends.harness.processes import SimProcess
+    from sim_backends.run import RunOptions
 
     socket_folder = Path(tempfile.mkdtemp(prefix="cellctl-sock-"))
     options = RunOptions(config=absolute_encoder_cell(tmp_path), speed=1.0)

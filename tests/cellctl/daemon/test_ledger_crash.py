@@ -46,7 +46,7 @@ import pytest
 from cellctl.daemon.client import ControlClient
 from cellctl.errors import CellError
 from cellctl.ledger import Ledger
-from sim_backends.run import _die_with_parent
+from sim_backends.harness.processes import die_with_parent
 from tests.cellctl.daemon.conftest import NotifyListener
 
 REPO = Path(__file__).resolve().parents[3]
@@ -59,7 +59,7 @@ START_TIMEOUT_S = 90.0
 # item's life (placed), on the loaded 2-core CI machine at PLANT_SPEED.
 ROUND_TIMEOUT_S = 120.0
 # The servo link's garbage report lasts heartbeat_timeout_s (2 s in a run config,
-# sim_backends.run.RELAXED_TIMEOUTS), then a Reset can go through.
+# sim_backends.harness.configs.RELAXED_TIMEOUTS), then a Reset can go through.
 GARBAGE_HOLD_S = 2.5
 # Real seconds from the feed to the arrival record (250 mm of belt: ~1 s at K = 2).
 ARRIVAL_TIMEOUT_S = 30.0
@@ -161,7 +161,7 @@ class DaemonRun:
              "--socket", str(cell.socket_path), "--audit", str(cell.folder / "audit.jsonl"),
              "--ledger", str(self.ledger), "--plant-speed", repr(cell.speed), "--period", "0.02"],
             cwd=REPO, env=env, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-            preexec_fn=_die_with_parent,  # a killed test run leaves no daemon behind
+            preexec_fn=die_with_parent,  # a killed test run leaves no daemon behind
         )
 
     def wait_ready(self, timeout_s: float = START_TIMEOUT_S) -> bool:
@@ -205,7 +205,9 @@ class CrashCell:
     """One ``cellctl sim serve`` and the kill rounds of daemons against it."""
 
     def __init__(self, folder: Path, speed: float = PLANT_SPEED) -> None:
-        from sim_backends.run import RunOptions, SimProcess, daemon_config, run_config
+        from sim_backends.harness.configs import daemon_config, run_config
+        from sim_backends.harness.processes import SimProcess
+        from sim_backends.run import RunOptions
 
         self.folder = folder
         self.speed = speed

@@ -1,0 +1,78 @@
+"""The configuration copies a simulated run needs: the run's (empty belt, its seed and
+folders, relaxed link timeouts) and the daemon's (every address from ``sim serve``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from cellctl.config.loader import load_yaml
+from cellctl.errors import ConfigError
+
+RELAXED_TIMEOUTS = {
+    "io": {"timeout_s": 1.0, "watchdog_s": 3.0, "keepalive_period_s": 0.3},
+    "conveyor": {"timeout_s": 1.5, "comm_timeout_s": 2.0},
+    "servo": {"heartbeat_timeout_s": 2.0, "sdo_timeout_s": 1.0, "connect_timeout_s": 10.0,
+              "following_error_window_rad": 0.2},
+}
+
+
+def run_config(options: Any, folder: Path) -> Path:
+    """A copy of the cell config for this run: no start-up items, the run's seed,
+    illuminance and ledger/photo folders; relative paths made absolute.
+
+    ``options``: a :class:`sim_backends.run.RunOptions` (``config``, ``seed``,
+    ``speed``, ``lux``, ``relaxed_timeouts``)."""
+    source = Path(options.config)
+    data = load_yaml(source)
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: expected a mapping at the top level")
+    base = source.resolve().parent
+    sim = dict(data.get("sim") or {})
+    sim["items"] = []
+    sim["seed"] = options.seed
+    sim["speed"] = options.speed
+    if options.lux is not None:
+        sim["lighting"] = {**(sim.get("lighting") or {}), "lux": float(options.lux)}
+    data["sim"] = sim
+    cameras = dict(data.get("cameras") or {})
+    if "calibration" in cameras and not Path(cameras["calibration"]).is_absolute():
+        cameras["calibration"] = str(base / cameras["calibration"])
+    data["cameras"] = cameras
+    if data.get("arm_file") and not Path(data["arm_file"]).is_absolute():
+        data["arm_file"] = str(base / data["arm_file"])
+    if options.relaxed_timeouts:
+        # A shared 2-core CI machine stalls either process for tenths of a second:
+        # the link timeouts of a real cell would abort the run for nothing.
+        for key, values in RELAXED_TIMEOUTS.items():
+            data[key] = {**(data.get(key) or {}), **values}
+    cycle = dict(data.get("cycle") or {})
+    cycle["ledger"] = str(folder / "ledger.sqlite3")
+    cycle["photo_dir"] = str(folder / "photos")
+    data["cycle"] = cycle
+    import yaml
+
+    path = folder / "cell.run.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def daemon_config(run_config_path: Path, urls: dict[str, Any], folder: Path) -> Path:
+    """A copy of a run config (:func:`run_config`) for ``cellctl daemon``: every
+    device address taken from the ``urls`` of ``cellctl sim serve``, so the
+    daemon, in its own process, reaches the simulated devices over the real
+    protocols (Modbus TCP, SLCAN on a pty, the frame server over HTTP)."""
+    import yaml
+
+    data = load_yaml(run_config_path)
+    data["conveyor"] = {**data.get("conveyor", {}), "url": urls["conveyor"]}
+    data["io"] = {**data.get("io", {}), "url": urls["io"]}
+    interface, _, channel = str(urls["servo"]).partition("://")
+    data["servo"] = {**data.get("servo", {}), "interface": interface, "channel": channel}
+    cameras = dict(data.get("cameras") or {})
+    cameras["devices"] = {name: {**device, "source": urls["cameras"]} if device.get("backend") == "sim" else device
+                          for name, device in (cameras.get("devices") or {}).items()}
+    data["cameras"] = cameras
+    path = folder / "cell.daemon.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
