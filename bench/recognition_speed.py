@@ -190,9 +190,9 @@ def main() -> None:
         f"The recognizer is **{orb_cpu[0] / ours_cpu[0]:.2f}×** as fast as the ORB baseline (median CPU ms, "
         f"{orb_wall[0] / ours_wall[0]:.2f}× by wall time). Targets: ≤ 33 ms median per pair, ≥ 2× the baseline.",
         "",
-        "Stages of `elapsed_ms` (the recognizer's own clock, `stage_ms` of its result):",
+        "Stages (the recognizer's own per-stage clock, `stage_ms` of its result: CPU ms of its thread):",
         "",
-        "| stage | median ms | 90th percentile |",
+        "| stage | median CPU ms | 90th percentile |",
         "|---|---|---|",
         *(f"| {label} | {percentiles(stages[name])[0]:.2f} | {percentiles(stages[name])[1]:.2f} |"
           for name, label in (("preprocess", "rectify at half size + preprocess (2 images)"),

@@ -29,7 +29,7 @@ Pipeline (``Recognizer.recognize``):
    poorly, one more GA run over the whole box is made and the better fit kept.
 
 ``z_mm`` is the distance from Σ_H to the item's top surface (Σ_M's origin).
-``stage_ms`` splits ``elapsed_ms`` by stage.
+``stage_ms`` splits the recognition's CPU time by stage.
 """
 
 from __future__ import annotations
@@ -134,7 +134,9 @@ class Recognition:
     refine_iterations: int = 0
     outline_distance_px: float = 0.0  # chamfer of the projected outline to the image boundary, both cameras
     attempts: int = 1  # GA runs: one per candidate region tried, one more when every fit was poor
-    stage_ms: dict = field(default_factory=dict)  # preprocess, regions, ga, refine, decide (of elapsed_ms)
+    # CPU ms of the calling thread per stage (preprocess, regions, ga, refine,
+    # decide): unlike elapsed_ms (wall) it does not grow while a shared core waits.
+    stage_ms: dict = field(default_factory=dict)
 
     def as_dict(self) -> dict:
         out = asdict(self)
@@ -144,6 +146,9 @@ class Recognition:
         out["ga_pose"] = [round(v, 3) for v in self.ga_pose]
         out["stage_ms"] = {key: round(value, 2) for key, value in self.stage_ms.items()}
         return out
+
+
+_cpu = time.thread_time  # per-stage clock: CPU time of this thread
 
 
 def _stride_subset(n: int, count: int) -> np.ndarray:
@@ -288,10 +293,10 @@ class Recognizer:
                 clock: dict):
         """GA, then refinement: (pose, scale, refinement iterations, GA result, outline chamfer px, NCC)."""
         to_matrix = self._to_matrix
-        began = time.perf_counter()
+        began = _cpu()
         ga = search.run(lambda p: self.ga_scorer.hue_fitness(to_matrix(p), features), rng, initial=initial)
-        clock["ga"] += time.perf_counter() - began
-        began = time.perf_counter()
+        clock["ga"] += _cpu() - began
+        began = _cpu()
         pose = self._ga_pose_to_4dof(ga.best)
         pose[3] = wrap_deg(pose[3])
         scale, iterations, tilt = 1.0, 0, None
@@ -360,7 +365,7 @@ class Recognizer:
         T = self._matrix(pose, scale, tilt)
         fit = (pose, scale, iterations, ga, float(self.scorer.outline_distance(T, features)[0]),
                float(self.final_scorer.photometric_score(T, features)[0]), tilt)
-        clock["refine"] += time.perf_counter() - began
+        clock["refine"] += _cpu() - began
         return fit
 
     @staticmethod
@@ -371,7 +376,7 @@ class Recognizer:
 
     def _decide(self, features, fit: tuple, clock: dict) -> dict:
         """The found decision at a final pose with all dots (see FoundCriterion)."""
-        began = time.perf_counter()
+        began = _cpu()
         pose, scale, outline_px, tilt = fit[0], fit[1], fit[4], fit[6]
         T = self._matrix(pose, scale, tilt)
         fitness, matched = self.scorer.hue_fitness(T, features, details=True)
@@ -387,7 +392,7 @@ class Recognizer:
             and photometric + normalized >= crit.min_combined
             and outline_px <= crit.max_outline_px
         )
-        clock["decide"] += time.perf_counter() - began
+        clock["decide"] += _cpu() - began
         return {"found": bool(found), "fitness": float(fitness[0]), "normalized": normalized,
                 "matched": worse_matched, "photometric": photometric}
 
@@ -396,12 +401,13 @@ class Recognizer:
         right_bgr = self._check(right_bgr, "right", self._expected_sizes[1])
         start = time.perf_counter()
         clock = dict.fromkeys(("preprocess", "regions", "ga", "refine", "decide"), 0.0)
+        began = _cpu()
         features = self.scorer.features(left_bgr, right_bgr)
         s, rs = self.settings, self.settings.refine
-        began = time.perf_counter()
-        clock["preprocess"] = began - start
+        clock["preprocess"] = _cpu() - began
+        began = _cpu()
         regions = self.candidate_regions(features) if s.seed_from_blob else []
-        clock["regions"] = time.perf_counter() - began
+        clock["regions"] = _cpu() - began
         # Every candidate region in turn (the most plausible first) until one
         # holds this item; the whole box when there is none.
         plan = [(point, self._search_box(point)) for point in regions] or [(None, self.search)]
