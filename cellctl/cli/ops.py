@@ -278,6 +278,11 @@ def jog_joint(
         step = _number(step_deg, "STEP_DEG", MAX_JOG_STEP_DEG, "deg", "jog joint")
         request: dict[str, Any] = {"cmd": "jog_joint", "joint": name, "step_deg": step}
         _send(request, socket, json_out=json_out, timeout_s=60.0, no_wait=False, what=f"Jog {name}")
+        if not json_out:  # where it ended, in the operator's unit
+            with ControlClient(socket_path(socket)) as client:
+                deg = _joint_deg(client, name)
+            if deg is not None:
+                console.print(f"{name} at {deg:+.2f} deg", markup=False)
         return
     speed = _number(continuous, "--continuous", MAX_JOG_SPEED_DEG_S, "deg/s", "jog joint")
     if speed == 0:
