@@ -5,7 +5,9 @@ Two processes, each on the real protocols, as on a cell PC:
 1. ``cellctl sim serve`` (the plant and every simulated device,
    :class:`sim_backends.run.SimProcess`) on a copy of the configuration with
    an empty belt (:func:`sim_backends.run.run_config`: no start-up items, the
-   ledger and photos under the state folder, the timeouts of a loaded machine);
+   ledger and photos under the state folder, the timeouts of a loaded machine;
+   :func:`_adapt`: the soak's belt and watchdog rules for K, the arm's
+   following-error bound of a loaded machine);
 2. ``cellctl daemon`` on a copy that points every driver at the URLs that
    ``sim serve`` printed (:func:`sim_backends.run.daemon_config`), its control
    socket, ledger, audit log and log file under the state folder
@@ -172,10 +174,31 @@ def feed(state_dir: Path, items: int, progress: Callable[[str], None] | None = N
     return feeder.fed
 
 
+# The controller's following-error bound of the manual moves (homing, jogs) in the run's
+# copy of the arm, as the run's copy of the servo section widens the drives' window
+# (RELAXED_TIMEOUTS): on a loaded machine the simulator's process stalls, its plant then
+# catches up in one step, and 0.035 rad (config/arm.yaml) aborted jogs for nothing.
+RELAXED_FOLLOWING_ERROR_RAD = 0.15
+
+
 def _adapt(config_path: Path, speed: float) -> None:
     """The soak's adaptation of a run config to K (belt no faster in real time than the
-    photo-eyes are polled; the conveyor's comm watchdog scaled to plant time)."""
+    photo-eyes are polled; the conveyor's comm watchdog scaled to plant time), and the
+    arm's following-error bound relaxed (:data:`RELAXED_FOLLOWING_ERROR_RAD`)."""
+    import yaml
+
+    from cellctl.config.loader import load_yaml
+
     Soak._adapt_config(SimpleNamespace(options=SoakOptions(), speed=speed), config_path)
+    data = load_yaml(config_path)
+    arm = data.get("arm")
+    if arm is None:
+        from cellctl.kinematics.config import DEFAULT_ARM_FILE
+
+        arm = load_yaml(Path(data.pop("arm_file", None) or DEFAULT_ARM_FILE))
+    arm["joints"] = [{**joint, "following_error_max_rad": RELAXED_FOLLOWING_ERROR_RAD} for joint in arm["joints"]]
+    data["arm"] = arm
+    config_path.write_text(yaml.safe_dump(data, sort_keys=False))
 
 
 def up(options: UpOptions, emit: Callable[[dict[str, Any]], None],

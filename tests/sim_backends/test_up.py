@@ -129,8 +129,11 @@ def test_the_operators_day_against_sim_up(tmp_path):
         day.ok("mode", "production")
         day.ok("reset", "--timeout", "30")
         day.ok("start", "--timeout", "30")
+        feed_log = open(tmp_path / "sim-feed.log", "wb")
         feeder = subprocess.Popen([sys.executable, "-m", "cellctl", "sim", "feed", "--state-dir", str(day.folder),
-                                   "--items", "3"], cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                                   "--items", "3"], cwd=REPO, stdout=feed_log, stderr=subprocess.STDOUT,
+                                  stdin=subprocess.DEVNULL)
+        feed_log.close()
 
         def second(items):
             return next((state for item, state in items.items() if "-002-" in item), None)
