@@ -87,7 +87,7 @@ def _status_table(status: dict[str, Any]) -> Table:
         table.add_row("homed", "all" if len(names) == len(homed) else ", ".join(names) or "none")
     joints = status.get("joints_deg") or {}
     if joints:
-        table.add_row("joints (deg)", "  ".join(f"{name} {deg:+.2f}" for name, deg in joints.items()))
+        table.add_row("joints (deg)", "  ".join(f"{name} {_signed(deg)}" for name, deg in joints.items()))
     pose = status.get("tool_pose")
     if pose:
         where = (f"x {pose['x_mm']:.1f}  y {pose['y_mm']:.1f}  z {pose['z_mm']:.1f} mm  "
@@ -117,6 +117,11 @@ def _status_table(status: dict[str, Any]) -> Table:
             table.add_row("boxes", f"set {boxes.get('box_set')}: {len(free)} of {boxes.get('total')} free"
                           + (f" (next {free[0]})" if free else ""))
     return table
+
+
+def _signed(value: float) -> str:
+    """``+1.25``; a value that rounds to zero is ``+0.00``, never ``-0.00``."""
+    return f"{round(float(value), 2) + 0.0:+.2f}"
 
 
 def _inputs_text(inputs: dict[str, Any]) -> str:
@@ -282,7 +287,7 @@ def jog_joint(
             with ControlClient(socket_path(socket)) as client:
                 deg = _joint_deg(client, name)
             if deg is not None:
-                console.print(f"{name} at {deg:+.2f} deg", markup=False)
+                console.print(f"{name} at {_signed(deg)} deg", markup=False)
         return
     speed = _number(continuous, "--continuous", MAX_JOG_SPEED_DEG_S, "deg/s", "jog joint")
     if speed == 0:
