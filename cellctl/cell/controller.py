@@ -86,6 +86,8 @@ ACTING_RETRY_S = 0.2
 # has not passed for this long is stuck (real s).  An action may run for this long.
 ACTING_IDLE_STALE_S = 0.3
 ACTING_BUSY_STALE_S = 60.0
+# close() waits this long (real s) for the interlock thread's last tick.
+INTERLOCK_STOP_S = 10.0
 # The belt's stop is confirmed when the drive reports zero speed within this (real s).
 BELT_STOP_CONFIRM_S = 5.0
 
@@ -426,6 +428,10 @@ class CellController:
             self._acting_thread.join(5.0)
             self._acting_thread = None
         if self.interlocks is not None:
+            try:  # a tick may be inside a slow read or a retried stop (a silent device)
+                self.interlocks.stop(INTERLOCK_STOP_S)
+            except SupervisorError as err:  # close the rest anyway; the thread is a daemon thread
+                log.error("interlock_loop_stuck_at_close", error=str(err))
             self.interlocks.close()
             self.interlocks = None
         if self._opened and self.devices is not None:

@@ -22,21 +22,11 @@ from cellctl.daemon.controller import ApiController
 from cellctl.supervisor.packml import State
 from drivers.io.config import DEFAULT_OUTPUTS
 from sim_backends.harness.configs import RELAXED_TIMEOUTS
+from tests.cellctl.daemon.conftest import wait_for
 
 REPO = Path(__file__).resolve().parents[3]
 
 pytestmark = pytest.mark.timeout(180)
-
-
-def wait_for(predicate, timeout_s: float, what: str, poll_s: float = 0.01):
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{what}: not within {timeout_s} s")
-        time.sleep(poll_s)
 
 
 @pytest.fixture
@@ -64,11 +54,12 @@ def rig(tmp_path):
         cell = build_cell(config, CellOptions(cycle=False, urls=sim.urls))
         cell.start()
         api = ApiController(cell)
-        wait_for(lambda: cell.interlocks.stats.ticks > 2, 5, "the interlocks read the inputs")
+        wait_for(lambda: cell.interlocks.stats.ticks > 2, 5, "the interlocks read the inputs", poll_s=0.01)
         api.command("reset")
         cell.machine.wait_for((State.IDLE,), 30)
         yield sim, cell, api
     finally:
+        sim.plant.faults.clear()  # the devices answer again: a prompt close
         if cell is not None:
             cell.close()
         sim.close()
@@ -84,7 +75,7 @@ def test_can_frames_lost_during_the_quick_stop_escalate_and_are_retried_until_co
     t0 = time.monotonic()
     sim.plant.faults.inject("estop")
     text = wait_for(lambda: "stop not confirmed on" in attention_text(api) and attention_text(api), 10,
-                    "status names the drives that did not confirm the stop")
+                    "status names the drives that did not confirm the stop", poll_s=0.01)
     shown_s = time.monotonic() - t0
     assert "Safe stop not confirmed (drives)" in text and "S1" in text, text
     # The next layer acted: the coupler's STO request is on, and the belt was stopped.
@@ -98,7 +89,7 @@ def test_can_frames_lost_during_the_quick_stop_escalate_and_are_retried_until_co
     t1 = time.monotonic()
     cell.machine.wait_for((State.ABORTED,), 20)
     confirmed_s = time.monotonic() - t1
-    wait_for(lambda: not cell.unconfirmed_stops(), 5, "every stop confirmed")
+    wait_for(lambda: not cell.unconfirmed_stops(), 5, "every stop confirmed", poll_s=0.01)
     assert "not confirmed" not in attention_text(api)
     print(f"\nCAN frames lost: status said 'stop not confirmed on …' after {shown_s * 1000:.0f} ms; "
           f"Aborted {confirmed_s * 1000:.0f} ms after the bus came back")
@@ -110,10 +101,10 @@ def test_the_conveyor_refusing_the_stop_keeps_the_cell_aborting_until_it_takes_i
     t0 = time.monotonic()
     sim.plant.faults.inject("estop")
     wait_for(lambda: "Safe stop not confirmed (belt)" in attention_text(api), 10,
-             "status says the belt stop is not confirmed")
+             "status says the belt stop is not confirmed", poll_s=0.01)
     shown_s = time.monotonic() - t0
     # The drives confirm theirs (at once, or at a retry on a loaded machine); the belt's stays unconfirmed.
-    wait_for(lambda: "drives" not in cell.unconfirmed_stops(), 5, "the drives confirmed the quick stop")
+    wait_for(lambda: "drives" not in cell.unconfirmed_stops(), 5, "the drives confirmed the quick stop", poll_s=0.01)
     assert "belt" in cell.unconfirmed_stops()
     time.sleep(0.5)
     assert cell.machine.state is State.ABORTING and "belt stop not confirmed" in cell.acting_error
@@ -136,7 +127,7 @@ def test_a_silent_coupler_during_the_safe_stop_is_shown_and_the_stops_still_conf
     text = attention_text(api)
     assert "The I/O coupler does not answer" in text, text
     # Drives and belt confirm theirs (a quick stop late on a loaded machine: at a retry).
-    wait_for(lambda: not cell.unconfirmed_stops(), 5, "every stop confirmed")
+    wait_for(lambda: not cell.unconfirmed_stops(), 5, "every stop confirmed", poll_s=0.01)
     print(f"\ncoupler silent: Aborted (stops confirmed) after {aborted_s * 1000:.0f} ms; "
           "status: 'The I/O coupler does not answer'")
 
@@ -147,7 +138,7 @@ def test_a_silent_coupler_and_lost_can_frames_show_both_unconfirmed_parts(rig):
     t0 = time.monotonic()
     sim.plant.faults.inject("modbus_drop", target="io")
     wait_for(lambda: {"drives", "sto request"} <= set(cell.unconfirmed_stops()), 15,
-             "the drives' stop and the STO request both unconfirmed")
+             "the drives' stop and the STO request both unconfirmed", poll_s=0.01)
     shown_s = time.monotonic() - t0
     assert cell.machine.state is State.ABORTING
     text = attention_text(api)
