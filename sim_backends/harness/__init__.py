@@ -8,7 +8,11 @@
   each slipping after its model photo (:class:`Feeder`).
 * :mod:`~sim_backends.harness.report` -- the plant's ground truth for the
   report: where an item's model frame really is, which plant box a configured
-  box is.
+  box is; the ledger read-only.
+* :mod:`~sim_backends.harness.faults` -- the fault injector that fires a
+  soak's plan (:class:`FaultInjector`).
+* :mod:`~sim_backends.harness.operator` -- the operator who reads ``status``
+  and acts (:class:`Operator`).
 
-The soak's fault plan and its operator live in :mod:`sim_backends.soak`.
+The soak's profiles, its seeded plan and its accounting stay in :mod:`sim_backends.soak`.
 """

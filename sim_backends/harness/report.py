@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import math
 from datetime import datetime
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from cellctl.errors import CellError
 
 PAD_HEADING_AT_ZERO_DEG = 180.0  # pads 1→2 point along −x_H; x_H = world x at θ = 0
 
@@ -57,3 +60,33 @@ def plant_box_index(box, centres: list[tuple[float, float, float]]) -> int | Non
 
 def iso_s(text: str | None) -> float | None:
     return datetime.fromisoformat(text).timestamp() if text else None
+
+
+#: The ledger states an item ends in.
+FINAL = ("placed", "rejected", "needs_attention")
+# Which step an item is in when no step is open (cellctl.ledger.lifecycle.STEP_OF_STATE).
+STEP_OF_STATE = {"arrived": "model", "modelled": "index", "at_pick": "recognize", "recognized": "recognize",
+                 "picking": "pick", "held": "place", "placing": "place"}
+
+
+def read_ledger(path: Path) -> list[Any]:
+    """The ledger's items (arrival order), read-only; empty while the file is not there yet."""
+    from cellctl.ledger import Ledger
+
+    if not path.exists():
+        return []
+    try:
+        with Ledger.open(path, readonly=True) as ledger:
+            return ledger.items()
+    except CellError:
+        return []  # being created by a starting daemon
+
+
+def current_item(records: list[Any]) -> tuple[str | None, str]:
+    """(item id, cycle step) of the item the cycle works on; (None, "arrival") between items
+    (the cycle runs the belt until the next item blocks the model station's photo-eye)."""
+    for record in reversed(records):
+        state = record.state.value
+        if state not in FINAL:
+            return record.item_id, record.current_step or STEP_OF_STATE.get(state, state)
+    return None, "arrival"

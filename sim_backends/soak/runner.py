@@ -12,11 +12,11 @@ either process but the sockets and the ledger file, read-only):
   :class:`sim_backends.harness.feeder.Feeder`: the next when the previous has left the
   section before the pick station; each slips a little after its model photo;
   every ``wrong_every``-th item is swapped for another cloth, to be rejected);
-* the fault scheduler injects the plan of :mod:`sim_backends.soak.schedule`
+* the fault scheduler (:mod:`sim_backends.harness.faults`) injects the plan of :mod:`sim_backends.soak.schedule`
   one fault at a time at its moment (plant faults over ``POST /faults``;
   operator Hold/Unhold and Stop over the control socket; SIGKILL of the
   daemon and its restart) and records what the machine did next;
-* the operator polls ``status`` and, when the machine rests outside Execute
+* the operator (:mod:`sim_backends.harness.operator`) polls ``status`` and, when the machine rests outside Execute
   with no injected fault still explaining it, reads the ``attention`` list,
   logs it, and acts: reset button after an abort (the interlock trip
   latches), the item taken off the pads or the belt (``DELETE /items/<id>``)
@@ -53,27 +53,22 @@ from typing import Any, Callable
 
 import numpy as np
 
-from cellctl.errors import CellError, ConfigError, SupervisorError
+from cellctl.errors import CellError, ConfigError
 from cellctl.logs import get_logger
 from sim_backends.harness.configs import daemon_config, run_config
 from sim_backends.harness.feeder import CLOTHS, ENTRY_Y_MM, FEED_CLEAR_Y_MM
 from sim_backends.harness.processes import DaemonProcess, SimProcess
-from sim_backends.harness.report import plant_box_index
+from sim_backends.harness.faults import ActiveFault, FaultInjector
+from sim_backends.harness.operator import Operator
+from sim_backends.harness.report import FINAL, plant_box_index, read_ledger
 from sim_backends.run import RunOptions
 from sim_backends.soak.accounting import summarize
-from sim_backends.soak.profiles import PLANT_KINDS, Profile, get_profile
-from sim_backends.soak.schedule import PlannedFault, plan_faults
+from sim_backends.soak.profiles import Profile, get_profile
+from sim_backends.soak.schedule import plan_faults
 
 log = get_logger("sim.soak")
 
-MODEL_EYE_Y_MM = -900.0  # the model station's photo-eye (sim_backends.plant.belt)
-EYE_WINDOW_MM = 140.0  # an item's centre this close to the beam blocks it (the largest cloths: 130 mm half extent)
 BOX_SET = 12  # the plant's rack (sim_backends.plant.items.BOX_COUNT)
-FINAL = ("placed", "rejected", "needs_attention")
-REST_STATES = ("Stopped", "Aborted", "Held", "Suspended", "Idle", "Complete")
-# Which step an item is in when no step is open (cellctl.ledger.lifecycle.STEP_OF_STATE).
-STEP_OF_STATE = {"arrived": "model", "modelled": "index", "at_pick": "recognize", "recognized": "recognize",
-                 "picking": "pick", "held": "place", "placing": "place"}
 
 
 @dataclass
@@ -104,32 +99,6 @@ class SoakOptions:
     late_plant_s: float = 30.0
 
 
-# -- ledger, read-only ---------------------------------------------------------------
-
-
-def read_ledger(path: Path) -> list[Any]:
-    """The ledger's items (arrival order), read-only; empty while the file is not there yet."""
-    from cellctl.ledger import Ledger
-
-    if not path.exists():
-        return []
-    try:
-        with Ledger.open(path, readonly=True) as ledger:
-            return ledger.items()
-    except CellError:
-        return []  # being created by a starting daemon
-
-
-def current_item(records: list[Any]) -> tuple[str | None, str]:
-    """(item id, cycle step) of the item the cycle works on; (None, "arrival") between items
-    (the cycle runs the belt until the next item blocks the model station's photo-eye)."""
-    for record in reversed(records):
-        state = record.state.value
-        if state not in FINAL:
-            return record.item_id, record.current_step or STEP_OF_STATE.get(state, state)
-    return None, "arrival"
-
-
 # -- the soak ------------------------------------------------------------------------
 
 
@@ -143,19 +112,10 @@ class Fed:
     slipped: bool = False
 
 
-@dataclass
-class ActiveFault:
-    planned: PlannedFault
-    record: dict[str, Any]
-    fired_real: float
-    end_plant_s: float
-    resumed: bool = False  # hold/stop: the operator's planned resume done
-    rest_since: float | None = None
-    execute_since: float | None = None
-    execute_since_plant: float | None = None
+class Soak(FaultInjector, Operator):
+    """The soak: feeding, the fault plan (:class:`~sim_backends.harness.faults.FaultInjector`) and the
+    operator (:class:`~sim_backends.harness.operator.Operator`) around one simulator and its daemons."""
 
-
-class Soak:
     def __init__(self, options: SoakOptions, progress: Callable[[str], None] | None = None) -> None:
         profile = get_profile(options.profile)
         if options.items is not None:
@@ -527,303 +487,6 @@ class Soak:
         return True
 
     # -- faults ---------------------------------------------------------------------
-
-    def faults_step(self) -> None:
-        if self.active is not None:
-            self.observe_fault()
-            return
-        pending = self.plan[self.next_fault] if self.next_fault < len(self.plan) else None
-        if (pending is not None and pending.kind == "vacuum_leak" and self.state() == "Execute"
-                and self.progress_value() >= pending.at_progress and current_item(self.records)[1] == "place"):
-            self.next_fault += 1  # the carry it waited for: at once, even while the feeder waits
-            item_id, step = current_item(self.records)
-            self.fire(pending, item_id, step)
-            return
-        if self.next_fault >= len(self.plan) or self.state() != "Execute":
-            return
-        planned = self.plan[self.next_fault]
-        progress = self.progress_value()
-        all_through = len(self.fed) >= self.profile.items and self.shift_settled()
-        if progress < planned.at_progress and not all_through:
-            return
-        item_id, step = current_item(self.records)
-        if planned.kind == "vacuum_leak" and step != "place" and not all_through:
-            # "A vacuum leak while carrying": it waits for the next carry; a later
-            # fault that is due already goes first.
-            later = next((j for j in range(self.next_fault + 1, len(self.plan))
-                          if self.plan[j].kind != "vacuum_leak" and self.plan[j].at_progress <= progress), None)
-            if later is None or progress < planned.at_progress + 2.0:
-                return  # the others wait up to two items for the carry
-            self.plan[self.next_fault], self.plan[later] = self.plan[later], self.plan[self.next_fault]
-            planned = self.plan[self.next_fault]
-        self.next_fault += 1
-        self.fire(planned, item_id, step)
-
-    def fire(self, planned: PlannedFault, item_id: str | None, step: str) -> None:
-        record = {**planned.as_dict(), "fired_plant_s": round(self.plant_s() - self.t0_plant, 2),
-                  "fired_real_s": round(time.monotonic() - self.started_real, 1), "item": item_id, "step": step,
-                  "plant_item": self.plant_id_of(item_id) or self.arriving_item(), "state_before": self.state(),
-                  "state_path": [self.state()], "outcome": None, "operator": []}
-        kind = planned.kind
-        if kind in PLANT_KINDS:
-            self.sim_call("POST", "/faults", {"kind": kind, "duration_s": planned.duration_s, **planned.params})
-        elif kind == "hold":
-            self.safe_command("hold")
-        elif kind == "stop":
-            self.safe_command("stop")
-        elif kind == "daemon_kill":
-            self.daemon.kill()
-            record["state_path"].append("killed")
-        self.faults.append(record)
-        self.active = ActiveFault(planned, record, time.monotonic(), self.plant_s() + planned.duration_s)
-        params = ", ".join(f"{k}={v}" for k, v in planned.params.items())
-        self.say(f"{self.tag()} fault {planned.index + 1} {kind} ({params + ', ' if params else ''}"
-                 f"{planned.duration_s:g} s) at step {step} of {record['plant_item'] or '-'} | state {self.state()}")
-        if kind == "daemon_kill":
-            self.restart_daemon()
-
-    def restart_daemon(self) -> None:
-        """As systemd's Restart=always would: at once, same ledger."""
-        self.start_daemon()
-        self.daemon_restarts += 1
-        if self.active is not None:
-            self.active.record["state_path"].append(self.state())
-
-    def arriving_item(self) -> str | None:
-        """The fed item on the belt that has no ledger record yet (the one arriving)."""
-        matched = set(self.match.values())
-        plant = {i["id"]: i["state"] for i in self.truth.get("items", [])}
-        return next((f.plant_id for f in self.shift_items()
-                     if f.plant_id not in matched and plant.get(f.plant_id) == "on_belt"), None)
-
-    def plant_id_of(self, item_id: str | None) -> str | None:
-        return self.match.get(item_id) if item_id is not None else None
-
-    def observe_fault(self) -> None:
-        active = self.active
-        record = active.record
-        state = self.state()
-        if record["state_path"][-1] != state:
-            record["state_path"].append(state)
-        now = time.monotonic()
-        if self.plant_s() < active.end_plant_s:
-            return  # still active
-        kind = active.planned.kind
-        if kind in ("hold", "stop") and not active.resumed:
-            active.resumed = True
-            if kind == "hold":
-                self.operator_unhold()
-            else:
-                self.operator_start(f"planned restart after the operator's Stop (fault {active.planned.index + 1})",
-                                    planned=True)
-            return
-        if state == "Execute":
-            active.execute_since = active.execute_since or now
-            active.execute_since_plant = active.execute_since_plant or self.plant_s()
-            # Execute for a while (plant time) before "absorbed": a latched drive fault
-            # shows only at the next move, a lost frame at the next grab.
-            if (now - active.execute_since >= 1.0
-                    and self.plant_s() - active.execute_since_plant >= self.options.settle_plant_s):
-                left = any(s not in ("Execute",) for s in record["state_path"])
-                if record["outcome"] is None:
-                    record["outcome"] = ("planned" if kind in ("hold", "stop") else
-                                         "recovered" if left else "absorbed")
-                self.finish_fault()
-            return
-        active.execute_since = active.execute_since_plant = None
-        if state in REST_STATES:
-            active.rest_since = active.rest_since or now
-        patience = self.options.operator_patience_s + (3.0 if state == "Suspended" else 0.0)
-        if active.rest_since is not None and now - active.rest_since >= patience:
-            self.intervene(f"after fault {active.planned.index + 1} ({kind})")
-
-    def finish_fault(self) -> None:
-        record = self.active.record
-        self.last_settled = (record, self.plant_s())
-        self.say(f"{self.tag()} fault {record['index'] + 1} {record['kind']} → {record['outcome']} "
-                 f"({' → '.join(record['state_path'])})")
-        self.active = None
-
-    # -- the operator -----------------------------------------------------------------
-
-    def operator_step(self) -> None:
-        """No injected fault explains a machine resting outside Execute: act."""
-        if self.active is not None or self.daemon is None:
-            return
-        if self.finals() >= self.profile.items and len(self.fed) >= self.profile.items:
-            return
-        state = self.state()
-        if state == "down":
-            self.restart_daemon()
-            self.intervene("the daemon was not running")
-            return
-        if state in REST_STATES:
-            since = getattr(self, "_rest_since", None) or time.monotonic()
-            self._rest_since = since
-            if time.monotonic() - since >= self.options.operator_patience_s + 3.0:
-                self._rest_since = None
-                self.intervene(f"machine {state} with no fault injected")
-        else:
-            self._rest_since = None
-
-    def safe_command(self, command_name: str, wait_s: float = 0.0, **fields: Any) -> dict[str, Any] | None:
-        try:
-            return self.daemon.command(command_name, wait_s, **fields)
-        except CellError as err:
-            return {"ok": False, "error": str(err)}
-
-    def operator_unhold(self) -> None:
-        for _ in range(20):
-            reply = self.safe_command("unhold", 10.0)
-            if reply and reply.get("outcome") == "done":
-                return
-            self.poll_status()
-            if self.state() != "Held":
-                return
-            time.sleep(0.5)
-
-    def intervene(self, why: str) -> None:
-        """The operator reads ``status``, logs what it said, and brings the cell back to Execute."""
-        self.interventions += 1
-        self.poll_status()
-        entry = {"plant_s": round(self.plant_s() - self.t0_plant, 2), "why": why, "state": self.state(),
-                 "attention": list((self.status or {}).get("attention") or []), "actions": []}
-        late = self.last_settled
-        if self.active is not None:
-            self.active.record["outcome"] = "operator"
-            self.active.record["operator"].append(len(self.operator_log))
-            entry["fault"] = self.active.planned.index + 1
-        elif late is not None and self.plant_s() - late[1] <= self.options.late_plant_s \
-                and late[0]["outcome"] in ("absorbed", "recovered"):
-            # The consequence came after the fault was counted absorbed: it was not.
-            late[0]["outcome"] = "operator"
-            late[0]["late"] = True
-            late[0]["operator"].append(len(self.operator_log))
-            entry["fault"] = late[0]["index"] + 1
-            entry["why"] += f" (late consequence of fault {late[0]['index'] + 1} ({late[0]['kind']}))"
-        else:
-            # Not explained by an injected fault (e.g. a following error of a starved servo stream).
-            self.spontaneous += 1
-            entry["fault"] = None
-        self.operator_log.append(entry)
-        said = "; ".join(f"{a.get('what')} → {a.get('do')}" for a in entry["attention"]) or "(attention list empty)"
-        self.say(f"{self.tag()} operator ({entry['why']}): status {entry['state']}: {said}")
-        try:
-            self.operator_start(why, entry=entry)
-        except CellError as err:
-            entry["actions"].append(f"failed: {err}")
-            self.say(f"{self.tag()} operator could not restart the cell: {err}")
-        if self.active is not None:
-            self.poll_status()
-            self.active.record["state_path"].append(self.state())
-            self.finish_fault()
-
-    def operator_start(self, why: str, entry: dict[str, Any] | None = None, planned: bool = False) -> None:
-        """From any rest state to Execute: the reset button after an abort, items
-        the ledger flags taken away, valves off, Production, Reset, Start."""
-        actions = entry["actions"] if entry is not None else []
-        if planned:
-            self.operator_log.append({"plant_s": round(self.plant_s() - self.t0_plant, 2), "why": why,
-                                      "state": self.state(), "attention": [], "actions": actions, "planned": True})
-        self.sim_call("DELETE", "/faults")  # nothing injected may linger into the restart
-        deadline = time.monotonic() + 120.0
-        while time.monotonic() < deadline:
-            self.observe()
-            self.poll_status()
-            state = self.state()
-            if state == "down":
-                self.restart_daemon()
-                actions.append("restarted the daemon")
-                continue
-            if state == "Execute":
-                return
-            if state not in REST_STATES:
-                time.sleep(0.3)  # acting state: let it complete
-                continue
-            if state == "Aborted":
-                # The interlock trip latches: a rising edge of the reset button issues Clear.
-                self.sim_call("POST", "/safety", {"estop_healthy": True, "door_closed": True})
-                self.sim_call("POST", "/safety", {"reset_button": True})
-                time.sleep(0.3)
-                self.sim_call("POST", "/safety", {"reset_button": False})
-                actions.append("reset button")
-                if self.wait_state(("Stopped",), 5.0) != "Stopped":
-                    self.safe_command("clear", 10.0)
-                    actions.append("clear")
-                continue
-            if state == "Held":
-                self.safe_command("unhold", 10.0)
-                actions.append("unhold")
-                continue
-            if state == "Suspended":
-                reply = self.safe_command("unsuspend", 10.0)
-                actions.append("unsuspend")
-                if not reply or reply.get("ok") is False:
-                    self.safe_command("stop", 10.0)
-                    actions.append("stop")
-                continue
-            if state in ("Stopped", "Complete"):
-                self.take_flagged_items(actions)
-                self.safe_command("mode", 0.0, mode="production")
-                reply = self.safe_command("reset", 20.0)
-                actions.append("reset")
-                if not reply or reply.get("outcome") != "done":
-                    actions.append(f"reset: {(reply or {}).get('error') or (reply or {}).get('reason')}")
-                    time.sleep(1.0)
-                continue
-            if state == "Idle":
-                for _ in range(40):  # Start is refused while the air pressure is not yet stable
-                    reply = self.safe_command("start", 20.0)
-                    if reply and reply.get("outcome") == "done":
-                        break
-                    self.poll_status()
-                    if self.state() != "Idle":
-                        break
-                    time.sleep(0.5)
-                actions.append("start")
-                continue
-        raise SupervisorError(f"the cell did not return to Execute within 120 s ({why}); state {self.state()}")
-
-    def wait_state(self, states: tuple[str, ...], timeout_s: float) -> str:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            self.poll_status()
-            if self.state() in states:
-                break
-            time.sleep(0.2)
-        return self.state()
-
-    def take_flagged_items(self, actions: list[str]) -> None:
-        """Items in the pads, and items the ledger flags that still lie on the belt,
-        are taken away by hand (``DELETE /items/<id>``); the valves are forced off."""
-        self.observe()
-        plant = {i["id"]: i for i in self.truth.get("items", [])}
-        flagged = {self.match[r.item_id] for r in self.records
-                   if r.state.value == "needs_attention" and r.item_id in self.match}
-        held = [i["id"] for i in plant.values() if i["state"] == "held"]
-        for plant_id in held + sorted(p for p in flagged if plant.get(p, {}).get("state") == "on_belt"):
-            self.sim_call("DELETE", f"/items/{plant_id}")
-            actions.append(f"took {plant_id} ({plant[plant_id]['state']}) away")
-        # Workaround (counted, see the module docstring): an item the ledger has no
-        # record of, left standing in the model station's photo-eye beam by an abort
-        # during the arrival run, is never seen again (the arrival waits for a rising
-        # edge); the operator puts it back at the entry so that it arrives again.
-        matched = set(self.match.values())
-        for fed in (self.shift_items() if self.options.refeed_unseen else ()):
-            item = plant.get(fed.plant_id)
-            if (item is not None and item["state"] == "on_belt" and fed.plant_id not in matched
-                    and abs(item["y_mm"] - MODEL_EYE_Y_MM) <= EYE_WINDOW_MM):
-                self.sim_call("POST", f"/items/{fed.plant_id}", {"y_mm": ENTRY_Y_MM})
-                self.refed += 1
-                actions.append(f"put {fed.plant_id} (unrecorded, in the model station's photo-eye beam) back at the entry")
-        if held:
-            self.safe_command("mode", 0.0, mode="maintenance")
-            for pad in (1, 2, 3, 4):
-                self.safe_command("force_output", 0.0, name=f"valve_{pad}", on=False)
-            self.safe_command("mode", 0.0, mode="production")
-            actions.append("valves off (Maintenance mode)")
-
-    # -- box sets ----------------------------------------------------------------------
 
     def box_change_step(self) -> None:
         fed = self.shift_items()
