@@ -182,14 +182,14 @@ def _blurred_noise_variance(image: np.ndarray, code: np.ndarray, background_hue_
     over the belt's pixels (plain, so texture adds little), times Σ g² of the
     blur kernel.  It falls with the light much more slowly than the signal."""
     hue = np.arange(180, dtype=np.float32) * 2.0
-    on_belt = np.append(circular_difference_deg(hue, background_hue_deg) <= constants.outer_hue_tolerance_deg,
-                        [False, False])[code]
-    on_belt = cv2.erode(on_belt.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-    if on_belt.sum() < 64:
+    belt_table = np.append(circular_difference_deg(hue, background_hue_deg) <= constants.outer_hue_tolerance_deg,
+                           [False, False]).astype(np.uint8)
+    on_belt = cv2.erode(belt_table[code], np.ones((3, 3), np.uint8))
+    if cv2.countNonZero(on_belt) < 64:
         return np.zeros(3)
     laplacian = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
-    response = np.abs(cv2.filter2D(image.astype(np.float32), -1, laplacian))[on_belt]  # (K, 3)
-    sigma_raw = np.sqrt(np.pi / 2.0) / 6.0 * response.mean(axis=0)
+    response = cv2.absdiff(cv2.filter2D(image, cv2.CV_32F, laplacian), 0.0)
+    sigma_raw = np.sqrt(np.pi / 2.0) / 6.0 * np.array(cv2.mean(response, mask=on_belt)[:3])
     g = cv2.getGaussianKernel(size, sigma).ravel()
     # ×2: what the glint opening and the uint8 blur leave of white noise,
     # measured against noiseless renders (sim_backends/scene); + 1/12 DN²:
