@@ -155,7 +155,7 @@ class LinkMotion:
     """
 
     def __init__(self, link, kin, workspace: Workspace | None = None, *, home_posture_deg=None,
-                 home_speed_fraction: float = 0.05) -> None:
+                 home_speed_fraction: float = 0.2) -> None:
         self.link = link
         self.kin = kin
         self.arm = kin.arm

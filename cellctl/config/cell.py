@@ -84,7 +84,7 @@ class CycleConfig(BaseModel):
     # observation posture above.
     home_joints_deg: tuple[float, float, float, float, float, float, float] | None = None
     # Fraction of the joints' speed limits for those moves (accelerations by its square).
-    home_speed_fraction: Annotated[float, Field(gt=0, le=1)] = 0.05
+    home_speed_fraction: Annotated[float, Field(gt=0, le=1)] = 0.2
     boxes: list[BoxConfig] = Field(default_factory=list)
     # The reject lane is the belt's end: a rejected item is not picked, the
     # belt carries it past the belt-end photo-eye into the reject bin.

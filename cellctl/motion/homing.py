@@ -42,8 +42,10 @@ from cellctl.motion.streaming import MotionExecutor
 from cellctl.motion.trajectory import plan_joint_move
 
 HOMING_ON_CURRENT_POSITION = 37  # CiA 402-2 method 37
-# Real seconds granted to a group's move to the home posture beyond 3 x its duration.
-HOME_MOVE_MARGIN_S = 10.0
+# Real seconds granted to a group's move to the home posture beyond HOME_MOVE_STRETCH x its duration.
+HOME_MOVE_MARGIN_S = 30.0
+# A late servo cycle stretches a streamed move (the trajectory waits): up to this factor is allowed.
+HOME_MOVE_STRETCH = 5.0
 # At rest after the search: joints slower than this, held setpoints this close to the positions.
 REST_SPEED_RAD_S = 1e-3
 REST_LAG_RAD = 1e-3
@@ -60,7 +62,7 @@ class HomingStatus:
 
 class HomingSequencer:
     def __init__(self, link, arm: ArmConfig, *, enable_timeout_s: float = 3.0, home_posture_rad=None,
-                 workspace=None, move_speed_fraction: float = 0.05) -> None:
+                 workspace=None, move_speed_fraction: float = 0.2) -> None:
         self.link = link
         self.arm = arm
         self.enable_timeout_s = enable_timeout_s
@@ -194,7 +196,7 @@ class HomingSequencer:
             self.status.joints[name] = "moving to the home posture"
         try:
             speed = float(getattr(self.link.clock, "speed", 1.0) or 1.0)
-            executor.run(move, 3.0 * move.duration_s / speed + HOME_MOVE_MARGIN_S)
+            executor.run(move, HOME_MOVE_STRETCH * move.duration_s / speed + HOME_MOVE_MARGIN_S)
         except (*KNOWN_ERRORS, ValueError) as err:
             for name in group:
                 self.status.joints[name] = "aborted" if self._abort.is_set() else "failed"
@@ -225,7 +227,7 @@ class HomingSequencer:
         groups = self.groups()
         span = self.arm.upper_rad - self.arm.lower_rad
         slowest = max(float(np.max(span / (self.arm.max_speed_rad_s * self.move_speed_fraction))), 1.0)
-        return len(groups) * (3.0 * slowest + HOME_MOVE_MARGIN_S)
+        return len(groups) * (HOME_MOVE_STRETCH * slowest + HOME_MOVE_MARGIN_S)
 
     def _home_joint(self, name: str, errors: dict[str, str]) -> None:
         joint = self.arm.joints[self.arm.joint_index(name)]

@@ -149,10 +149,12 @@ def test_the_operators_day_against_sim_up(tmp_path):
         items = day.wait_plant(lambda items: len(items) == 3 and set(items.values()) == {"in_box"}, 400.0,
                                "all three items in their boxes")
         assert feeder.wait(60.0) == 0
-        ledger = json.loads(day.ok("items", "--json"))
-        placed = [item for item in (ledger if isinstance(ledger, list) else ledger.get("items", []))
-                  if item.get("state") == "placed"]
-        assert len(placed) == 3, ledger
+        records = []  # `items --json`: JSON lines (or one list), the daemon's ledger
+        for line in day.ok("items", "--json").splitlines():
+            if line.strip():
+                value = json.loads(line)
+                records += value if isinstance(value, list) else value.get("items", [value])
+        assert [r.get("state") for r in records] == ["placed"] * 3, records
         # SIGTERM: the daemon's controlled stop, the devices closed, exit 0.
         day.process.send_signal(signal.SIGTERM)
         assert day.process.wait(120.0) == 0
