@@ -3,15 +3,15 @@
 Two processes, each on the real protocols, as on a cell PC:
 
 1. ``cellctl sim serve`` (the plant and every simulated device,
-   :class:`sim_backends.run.SimProcess`) on a copy of the configuration with
-   an empty belt (:func:`sim_backends.run.run_config`: no start-up items, the
+   :class:`sim_backends.harness.processes.SimProcess`) on a copy of the configuration with
+   an empty belt (:func:`sim_backends.harness.configs.run_config`: no start-up items, the
    ledger and photos under the state folder, the timeouts of a loaded machine;
    :func:`_adapt`: the soak's belt and watchdog rules for K, the arm's
    following-error bound of a loaded machine);
 2. ``cellctl daemon`` on a copy that points every driver at the URLs that
-   ``sim serve`` printed (:func:`sim_backends.run.daemon_config`), its control
+   ``sim serve`` printed (:func:`sim_backends.harness.configs.daemon_config`), its control
    socket, ledger, audit log and log file under the state folder
-   (:class:`sim_backends.soak.runner.DaemonProcess`).
+   (:class:`sim_backends.harness.processes.DaemonProcess`).
 
 Once the daemon answers ``status``, ONE JSON line goes to stdout (and
 ``up.json`` into the state folder): ``socket``, ``ledger``, ``conveyor``,
@@ -22,7 +22,7 @@ against it (``--socket``, or ``CELLCTL_SOCKET``).
 Items: ``--feed N`` (and ``cellctl sim feed --state-dir DIR --items N``
 against a running ``sim up``) put N cloths of Table 1 on the belt at the
 entry one at a time, as the running cell takes them -- the next one once no
-item on the belt is upstream of :data:`sim_backends.run.FEED_CLEAR_Y_MM`
+item on the belt is upstream of :data:`sim_backends.harness.feeder.FEED_CLEAR_Y_MM`
 (the previous one has been indexed to the pick station), the rule of the
 run's and the soak's feeders.
 
@@ -48,8 +48,11 @@ from typing import Any, Callable
 
 from cellctl.errors import CellError, ConfigError, SupervisorError
 from cellctl.logs import get_logger
-from sim_backends.run import CLOTHS, ENTRY_Y_MM, FEED_CLEAR_Y_MM, RunOptions, SimProcess, daemon_config, run_config
-from sim_backends.soak.runner import DaemonProcess, Soak, SoakOptions
+from sim_backends.harness.configs import daemon_config, run_config
+from sim_backends.harness.feeder import CLOTHS, ENTRY_Y_MM, FEED_CLEAR_Y_MM
+from sim_backends.harness.processes import DaemonProcess, SimProcess
+from sim_backends.run import RunOptions
+from sim_backends.soak.runner import Soak, SoakOptions
 
 log = get_logger("sim.up")
 
