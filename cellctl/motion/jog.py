@@ -163,6 +163,7 @@ class Jogger:
         self.stop_reason = ""
         #: Set when a continuous jog is held at a joint limit (the arm stands while keep-alives come).
         self.limit_note = ""
+        self._drive_range: tuple[np.ndarray, np.ndarray] | None = None  # the link's setpoint range per joint
         self._jog: _ContinuousJog | None = None
         self.log = get_logger("jog")
 
@@ -170,14 +171,16 @@ class Jogger:
         """(lower, upper) per joint: the arm's soft limits for a homed joint, the drive's
         setpoint range for an unhomed one (without a link configuration: the soft limits)."""
         homed = self._homed() if homed is None else np.asarray(homed, bool)
-        lower, upper = self.arm.lower_rad.copy(), self.arm.upper_rad.copy()
-        joints = getattr(getattr(self.link, "config", None), "joints", None)
-        if joints:
-            by_name = {j.name: j for j in joints}
+        if self._drive_range is None:  # once: the continuous jog asks every servo cycle
+            lower, upper = self.arm.lower_rad.copy(), self.arm.upper_rad.copy()
+            joints = getattr(getattr(self.link, "config", None), "joints", None)
+            by_name = {j.name: j for j in joints or ()}
             for i, name in enumerate(self.arm.joint_names):
-                if not homed[i] and name in by_name:
+                if name in by_name:
                     lower[i], upper[i] = by_name[name].min_rad, by_name[name].max_rad
-        return lower, upper
+            self._drive_range = (lower, upper)
+        soft_lower, soft_upper = self.arm.lower_rad, self.arm.upper_rad
+        return (np.where(homed, soft_lower, self._drive_range[0]), np.where(homed, soft_upper, self._drive_range[1]))
 
     def check_step_joint(self, joint: str, step_rad: float) -> np.ndarray:
         """The goal of a step of ``joint`` by ``step_rad``; SafetyRangeError (in degrees) before
