@@ -22,7 +22,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import yaml
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -55,21 +54,6 @@ DAY = [
 ]
 
 
-def absolute_encoder_cell(folder: Path) -> Path:
-    config_dir = REPO / "config"
-    cell = yaml.safe_load((config_dir / "cell.sim.yaml").read_text())
-    arm = yaml.safe_load((config_dir / cell["arm_file"]).read_text())
-    for joint in arm["joints"]:
-        joint.update(absolute_encoder=True, home_timeout_s=10.0)
-    arm_path = folder / "arm.absolute.yaml"
-    arm_path.write_text(yaml.safe_dump(arm, sort_keys=False))
-    cell["arm_file"] = str(arm_path)
-    cell["cameras"]["calibration"] = str(config_dir / cell["cameras"]["calibration"])
-    path = folder / "cell.absolute.yaml"
-    path.write_text(yaml.safe_dump(cell, sort_keys=False))
-    return path
-
-
 def cellctl(args: str, socket: Path, env: dict[str, str]) -> tuple[str, int]:
     result = subprocess.run([sys.executable, "-m", "cellctl", *shlex.split(args)], cwd=REPO, env=env,
                             capture_output=True, text=True, timeout=120)
@@ -81,12 +65,14 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=REPO / "docs")
     args = parser.parse_args()
     sys.path.insert(0, str(REPO))
-    from sim_backends.run import RunOptions, SimProcess, daemon_config, run_config
+    from sim_backends.harness.configs import absolute_encoder_cell, daemon_config, run_config
+    from sim_backends.harness.processes import SimProcess
+    from sim_backends.run import RunOptions
 
     folder = Path(tempfile.mkdtemp(prefix="cellctl-day-"))
     socket = folder / "control.sock"
     env = {**os.environ, "CELLCTL_SOCKET": str(socket), "COLUMNS": "100"}
-    sim = SimProcess(run_config(RunOptions(config=absolute_encoder_cell(folder), speed=1.0), folder), 1.0,
+    sim = SimProcess(run_config(RunOptions(config=absolute_encoder_cell(folder, REPO / "config"), speed=1.0), folder), 1.0,
                      folder / "sim-serve.log")
     daemon = None
     try:

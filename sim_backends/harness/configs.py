@@ -76,3 +76,26 @@ def daemon_config(run_config_path: Path, urls: dict[str, Any], folder: Path) -> 
     path = folder / "cell.daemon.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path
+
+
+def absolute_encoder_cell(folder: Path, config_dir: Path, *, jog_keepalive_timeout_s: float | None = None) -> Path:
+    """``config_dir``/cell.sim.yaml with an arm file whose joints all have absolute
+    encoders (homing is a short move, no switch search), written under ``folder``.
+
+    ``jog_keepalive_timeout_s`` widens the jog deadman: a loaded 2-core machine can
+    starve the CLI's 0.1 s keep-alives past the default 200 ms."""
+    import yaml
+
+    cell = yaml.safe_load((config_dir / "cell.sim.yaml").read_text())
+    arm = yaml.safe_load((config_dir / cell["arm_file"]).read_text())
+    for joint in arm["joints"]:
+        joint.update(absolute_encoder=True, home_timeout_s=10.0)
+    if jog_keepalive_timeout_s is not None:
+        arm["jog"] = {**(arm.get("jog") or {}), "keepalive_timeout_s": jog_keepalive_timeout_s}
+    arm_path = folder / "arm.absolute.yaml"
+    arm_path.write_text(yaml.safe_dump(arm, sort_keys=False))
+    cell["arm_file"] = str(arm_path)
+    cell["cameras"]["calibration"] = str(config_dir / cell["cameras"]["calibration"])
+    path = folder / "cell.absolute.yaml"
+    path.write_text(yaml.safe_dump(cell, sort_keys=False))
+    return path

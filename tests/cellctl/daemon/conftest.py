@@ -125,7 +125,8 @@ class Daemon:
         raise AssertionError("the daemon logged no metrics endpoint")
 
     def log_text(self) -> str:
-        self.stdout.flush()
+        if not self.stdout.closed:  # after a failed start the log is already closed
+            self.stdout.flush()
         return (self.folder / "daemon.log").read_text(errors="replace")
 
     def cli(self, *args: str, user: str | None = None, timeout_s: float = 30.0,

@@ -20,30 +20,17 @@ import time
 from pathlib import Path
 
 import pytest
-import yaml
 
 from cellctl.daemon.client import ControlClient
+from sim_backends.harness.configs import absolute_encoder_cell as harness_absolute_encoder_cell
 from tests.cellctl.daemon.conftest import PYTHON, REPO, Daemon
 
 pytestmark = pytest.mark.timeout(180)
 
 
 def absolute_encoder_cell(folder: Path) -> Path:
-    """config/cell.sim.yaml with an arm file whose joints all have absolute encoders."""
-    config_dir = REPO / "config"
-    cell = yaml.safe_load((config_dir / "cell.sim.yaml").read_text())
-    arm = yaml.safe_load((config_dir / cell["arm_file"]).read_text())
-    for joint in arm["joints"]:
-        joint.update(absolute_encoder=True, home_timeout_s=10.0)
-    # A loaded 2-core CI machine can starve the CLI's 0.1 s keep-alives past the 200 ms deadman.
-    arm["jog"] = {**(arm.get("jog") or {}), "keepalive_timeout_s": 0.5}
-    arm_path = folder / "arm.absolute.yaml"
-    arm_path.write_text(yaml.safe_dump(arm, sort_keys=False))
-    cell["arm_file"] = str(arm_path)
-    cell["cameras"]["calibration"] = str(config_dir / cell["cameras"]["calibration"])
-    path = folder / "cell.absolute.yaml"
-    path.write_text(yaml.safe_dump(cell, sort_keys=False))
-    return path
+    """config/cell.sim.yaml with absolute encoders on every joint (the harness's)."""
+    return harness_absolute_encoder_cell(folder, REPO / "config", jog_keepalive_timeout_s=0.5)
 
 
 @pytest.fixture
