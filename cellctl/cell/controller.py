@@ -338,6 +338,7 @@ class CellController:
             request_sto = ((lambda: d.io.set_output(STO_REQUEST_OUTPUT, True))
                            if STO_REQUEST_OUTPUT in self.outputs else None)
             self.safe_stop = SafeStop(d.servo.quick_stop if d.servo is not None else None, d.conveyor.stop,
+                                      request_quick_stop=d.servo.request_quick_stop if d.servo is not None else None,
                                       request_sto=request_sto)
             self.interlocks = InterlockLoop(
                 self.machine, InterlockLogic(self.interlock_config),

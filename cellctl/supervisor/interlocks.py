@@ -260,7 +260,10 @@ class SafeStop:
 
     On the first tick of a safe stop every part is tried: the drives' quick stop
     (``quick_stop()`` returns only once every drive confirmed it from its own
-    statusword) and the belt stop.  Any exception from a part means "not
+    statusword) and the belt stop.  With ``request_quick_stop`` (sends the stop
+    without waiting) the drives' stop goes out first, then the belt is stopped,
+    then the drives' confirmation is awaited: the belt never waits for the
+    drives' confirmation deadline.  Any exception from a part means "not
     confirmed": while the inputs still ask for the safe stop, the unconfirmed
     parts are tried again every ``retry_s`` until they succeed.  When the
     drives' stop is not confirmed, the next layer acts at once: the STO request
@@ -271,12 +274,16 @@ class SafeStop:
     """
 
     def __init__(self, quick_stop: Callable[[], None] | None, stop_conveyor: Callable[[], None], *,
+                 request_quick_stop: Callable[[], None] | None = None,
                  request_sto: Callable[[], None] | None = None, retry_s: float = 0.1,
                  clock: Callable[[], float] = time.monotonic) -> None:
         self._parts: dict[str, Callable[[], None]] = {}
-        if quick_stop is not None:  # none without the servo link
-            self._parts["drives"] = quick_stop
+        self._request_drives = request_quick_stop if quick_stop is not None else None
+        if self._request_drives is None and quick_stop is not None:
+            self._parts["drives"] = quick_stop  # sent and confirmed before the belt
         self._parts["belt"] = stop_conveyor
+        if self._request_drives is not None:
+            self._parts["drives"] = quick_stop  # already sent: only its confirmation is awaited
         self._request_sto = request_sto
         self.retry_s = retry_s
         self._clock = clock
@@ -310,9 +317,10 @@ class SafeStop:
                 return
             pending = list(self._pending)
         errors: dict[str, str] = {}
-        for name in pending:
-            if name in self._parts:
-                errors.update(self._try(name, self._parts[name]))
+        if "drives" in pending and self._request_drives is not None:
+            errors.update(self._try("drives", self._request_drives))  # never waits
+        for name in [part for part in self._parts if part in pending]:  # the parts' order
+            errors.update(self._try(name, self._parts[name]))
         if "drives" in errors and (not self._escalated or "sto request" in pending):
             # The drives did not confirm: the next layer, the STO request and the belt stop.
             escalation = self._try("sto request", self._request_sto) if self._request_sto is not None else {}
@@ -400,6 +408,14 @@ class InterlockLoop:
         if unreadable and result.commands:
             # Say why: the operator looks for a pressed E-stop otherwise.
             result = result._replace(reason=f"safety inputs unreadable, treated as an open E-stop chain ({unreadable})")
+        # The machine first: Abort is an in-memory transition that stops the cycle
+        # from commanding motion at once, while the output round below may wait
+        # for a confirmation deadline or a silent coupler's timeout.
+        for command in result.commands:
+            try:
+                self.machine.command(command, source="interlock", reason=result.reason)
+            except SupervisorError as err:  # another thread moved the machine first
+                log.info("interlock_command_refused", command=command.title, error=str(err))
         if self._apply is not None:
             try:
                 self._apply(result)
@@ -408,11 +424,6 @@ class InterlockLoop:
                 if error != self.stats.last_error:
                     log.error("interlock_outputs_failed", error=str(err))
                 self.stats.last_error = error
-        for command in result.commands:
-            try:
-                self.machine.command(command, source="interlock", reason=result.reason)
-            except SupervisorError as err:  # another thread moved the machine first
-                log.info("interlock_command_refused", command=command.title, error=str(err))
         # An open chain repeats its event every tick (100 Hz): log changes and commands only.
         if result.events and (result.commands or result.events != self._last_events):
             log.info("interlock", events=list(result.events), reason=result.reason,
