@@ -171,10 +171,10 @@ class MotionArm:
     def observation_joints(self) -> np.ndarray:
         """The observation posture: IK of the observation pose seeded from the
         taught posture ``cycle.observation_joints_deg``, not from wherever the arm
-        stands.  The PA-10 is redundant: seeded from the current joints, the
-        posture drifted from daemon to daemon (each started where the last one
-        stopped, over a box) into one whose carries tip the pads by up to 64
-        degrees, and held cloths fell off (docs/carry_tilt.md)."""
+        stands.  The PA-10 is redundant: the seed fixes the branch of its
+        self-motion, so the posture, and with it how far the pads tip in the
+        carries planned from it, must not depend on where the arm happened to
+        stop (docs/carry_tilt.md)."""
         if self._q_observation is None:
             seed = np.radians(self.cycle.observation_joints_deg or DEFAULT_OBSERVATION_JOINTS_DEG)
             self._q_observation = self._ik(self.observation_hand_pose(), "hand", seed, "observation pose")

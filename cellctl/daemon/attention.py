@@ -1,8 +1,7 @@
 """What the operator must do now: the ``attention`` list of ``cellctl status``.
 
-Every finding is ``{"what": ..., "do": ...}`` in an operator's words (issue 7:
-"every fault that needs an operator tells them, in ``cellctl status``, what
-happened and what to do").  The findings come from what the daemon can see:
+Every finding is ``{"what": ..., "do": ...}`` in an operator's words: every fault that needs an operator tells them, in
+``cellctl status``, what happened and what to do.  The findings come from what the daemon can see:
 the PackML state and the reason of the command that put it there, the
 safety and vacuum inputs of the I/O coupler, the drives' fault codes, and
 the ledger's items that need attention.  A fault the cell recovers from by

@@ -139,7 +139,7 @@ class PhotoModel:
         except FileNotFoundError as err:
             raise InputError(f"{path}: model file not found") from err
         except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error, struct.error,
-                NotImplementedError, RuntimeError) as err:  # damaged zip members (found by tests/fuzz)
+                NotImplementedError, RuntimeError) as err:  # damaged zip members
             raise InputError(f"{path}: not a photo model file (.npz): {type(err).__name__}: {_one_line(err)}") from err
         if not isinstance(files, dict) or "meta" not in files:
             raise InputError(f"{path}: not a photo model file (no 'meta' entry)")
@@ -192,7 +192,7 @@ _DOT_WIDTHS = {"uv": 2, "position_mm": 3, "hue_deg": None, "chromatic": None, "b
 
 def _model_problem(model: PhotoModel) -> str | None:
     """What makes a loaded model unusable for the recognizer (shapes, dtypes,
-    NaN/inf), or None.  ``np.load`` checks none of it (found by tests/fuzz)."""
+    NaN/inf), or None.  ``np.load`` checks none of it."""
     for name, dots, minimum in (("inner", model.inner, 1), ("outer", model.outer, 0)):
         count = len(dots.uv) if isinstance(dots.uv, np.ndarray) and dots.uv.ndim else -1
         if count < minimum:

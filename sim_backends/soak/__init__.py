@@ -1,4 +1,4 @@
-"""``cellctl sim soak``: the fault campaign of issue 7 (see :mod:`sim_backends.soak.runner`).
+"""``cellctl sim soak``: the fault campaign (see :mod:`sim_backends.soak.runner`).
 
 Pure parts: :mod:`~sim_backends.soak.profiles` (profiles as data),
 :mod:`~sim_backends.soak.schedule` (the seeded fault plan),

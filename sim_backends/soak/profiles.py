@@ -82,7 +82,7 @@ PROFILES: dict[str, Profile] = {
     "ci": Profile("ci", items=10, faults=18, min_each=1, speed=4.0, wrong_every=10, item_plant_s=40.0,
                   description="make test: every kind once, a few minutes real"),
     "full": Profile("full", items=500, faults=240, min_each=10, speed=4.0, wrong_every=25, item_plant_s=40.0,
-                    description="issue 7: 500 items, >= 200 faults, >= 10 of every kind"),
+                    description="500 items, >= 200 faults, >= 10 of every kind"),
 }
 
 

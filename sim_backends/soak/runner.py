@@ -24,12 +24,13 @@ either process but the sockets and the ledger file, read-only):
   Reset, Start.
 * optional workaround (``refeed_unseen``, off; counted as
   ``operator_refed_unseen_arrivals``): the operator puts an unrecorded item
-  left in the arrival beam back at the entry -- needed before the cycle
-  recorded an item already in the beam (fc82d54);
-* box sets: the plant has 12 boxes and the cell no box-exchange command yet,
-  so every 12 items the operator ships the boxes: a controlled stop of the
-  daemon, the boxed items taken out of the plant, a new daemon on a new
-  ledger file (``ledger-NN.sqlite3``).  Figures are over all box sets.
+  left in the arrival beam back at the entry -- not needed while the cycle
+  records an item already in the beam (kept to compare with that rule off);
+* box sets: the plant has 12 boxes, so every 12 items the operator ships the
+  boxes: a controlled stop of the daemon, the boxed items taken out of the
+  plant, a new daemon on a new ledger file (``ledger-NN.sqlite3``) -- a
+  restart per box set also exercises recovery; ``cellctl boxes exchange`` is
+  the operator's way on a running daemon.  Figures are over all box sets.
 
 ``report.json`` in the output folder is rewritten every few seconds (nothing
 is lost on Ctrl-C) and holds the summary, every fault with its outcome, the
@@ -88,7 +89,7 @@ class SoakOptions:
     #: stalled servo cycle on a loaded machine trips the following error, 0x8611).
     speed_fraction: float = 0.5
     #: The operator puts an unrecorded item left in the arrival beam back at the entry
-    #: (a workaround, off: the cycle records an item already in the beam since fc82d54).
+    #: (a workaround, off: the cycle records an item already in the beam).
     refeed_unseen: bool = False
     #: Real-time belt speed cap, mm/s (see :meth:`Soak._adapt_config`).
     belt_real_mm_s: float = 375.0
@@ -401,8 +402,7 @@ class Soak(FaultInjector, Operator):
         """Every record of this box set final, nothing in the pads, no fed item
         still on the belt (a rejected one rides into the bin with the next belt run),
         and every fed item seen by the plant: an item fed in this very tick is not
-        in the last truth yet (the 500-item soak of 07f62c0 shipped a box set while
-        its 12th item was being fed; the cell recorded it in the next set's ledger)."""
+        in the last truth yet (shipping then would record it in the next set's ledger)."""
         if self._pending_feed is not None or any(r.state.value not in FINAL for r in self.records):
             return False
         plant = {i["id"]: i["state"] for i in self.truth.get("items", [])}
@@ -475,7 +475,7 @@ class Soak(FaultInjector, Operator):
     def belt_waits_for_arrival(self, on_belt: list[dict[str, Any]]) -> bool:
         """The next item only when every item on the belt has its ledger record and
         none is still to be indexed: an item fed during an index would ride past the
-        model station's photo-eye with the belt, never seen (found by the first soaks)."""
+        model station's photo-eye with the belt, never seen."""
         states = {self.match[r.item_id]: r.state.value for r in self.records if r.item_id in self.match}
         fed = {f.plant_id for f in self.fed}
         for item in on_belt:

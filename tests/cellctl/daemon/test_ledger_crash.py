@@ -1,4 +1,4 @@
-"""Crash safety of the ledger (issue 7): the daemon hosting the whole cell is
+"""Crash safety of the ledger: the daemon hosting the whole cell is
 SIGKILLed at every write point of the ledger in turn.
 
 "A test kills the daemon (SIGKILL) at every write point of the ledger in

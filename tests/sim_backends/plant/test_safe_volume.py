@@ -1,4 +1,4 @@
-"""The plant counts commanded positions outside the safe volume on its own (issue 7)."""
+"""The plant counts commanded positions outside the safe volume on its own."""
 
 from __future__ import annotations
 
