@@ -171,9 +171,9 @@ def test_ci_soak_duplicates_nothing_is_safe_and_covers_every_fault(ci_soak):
     assert any(line.startswith("[") and "placed" in line for line in lines)
 
 
-# The first soaks lost arrivals (an item left in the arrival beam by an abort, a failed belt
-# stop, a SIGKILL during the arrival run); fixed in the cycle (fc82d54) and the conveyor's
-# communication watchdog (63cd987).
+# An item left in the arrival beam by an abort, a failed belt stop or a SIGKILL during the
+# arrival run is still recorded (the cycle) and the belt stops without its master (the
+# conveyor's communication watchdog): nothing is lost.
 @pytest.mark.timeout(SOAK_TIMEOUT_S)
 def test_ci_soak_loses_nothing(ci_soak):
     summary = ci_soak[0]["summary"]
