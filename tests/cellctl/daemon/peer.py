@@ -36,10 +36,8 @@ def drop_to(user: str) -> None:
     assert os.getuid() == os.geteuid() == entry.pw_uid != 0
 
 
-def request(path: str, line: bytes, timeout_s: float = 2.0) -> tuple[socket.socket, dict]:
-    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-    sock.settimeout(timeout_s)
-    sock.connect(path)
+def ask(sock: socket.socket, line: bytes) -> dict:
+    """Send one request line on ``sock`` and read its one-line reply."""
     sock.sendall(line)
     data = b""
     while not data.endswith(b"\n"):
@@ -47,7 +45,14 @@ def request(path: str, line: bytes, timeout_s: float = 2.0) -> tuple[socket.sock
         if not chunk:
             break
         data += chunk
-    return sock, json.loads(data) if data else {"ok": False, "error": "closed without a reply"}
+    return json.loads(data) if data else {"ok": False, "error": "closed without a reply"}
+
+
+def request(path: str, line: bytes, timeout_s: float = 2.0) -> tuple[socket.socket, dict]:
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    sock.settimeout(timeout_s)
+    sock.connect(path)
+    return sock, ask(sock, line)
 
 
 def hold(paths: list[str]) -> None:

@@ -11,6 +11,7 @@ import pytest
 
 from cellctl.daemon.client import stop_socket_path
 from cellctl.daemon.server import FIRST_REQUEST_TIMEOUT_S, ROOT_CONNECTIONS
+from tests.cellctl.daemon.peer import ask
 
 
 def _connect(path) -> socket.socket:
@@ -18,17 +19,6 @@ def _connect(path) -> socket.socket:
     sock.settimeout(5.0)
     sock.connect(str(path))
     return sock
-
-
-def _ask(sock: socket.socket, line: bytes) -> dict:
-    sock.sendall(line)
-    data = b""
-    while not data.endswith(b"\n"):
-        chunk = sock.recv(65536)
-        if not chunk:
-            break
-        data += chunk
-    return json.loads(data)
 
 
 @pytest.fixture
@@ -52,17 +42,17 @@ def test_one_user_cannot_take_every_slot_and_the_stop_socket_still_stops(limits_
     try:
         for _ in range(ROOT_CONNECTIONS):
             sock = _connect(limits_daemon.socket_path)
-            assert _ask(sock, b'{"cmd": "status"}\n')["ok"]
+            assert ask(sock, b'{"cmd": "status"}\n')["ok"]
             held.append(sock)
         extra = _connect(limits_daemon.socket_path)
-        reply = _ask(extra, b'{"cmd": "status"}\n')
+        reply = ask(extra, b'{"cmd": "status"}\n')
         extra.close()
         assert reply["code"] == "unavailable"
         assert f"too many connections from root (limit {ROOT_CONNECTIONS} for root)" in reply["error"]
         stop = _connect(stop_socket_path(limits_daemon.socket_path))
         try:
-            assert _ask(stop, b'{"cmd": "estop"}\n')["ok"]
-            refused = _ask(stop, b'{"cmd": "reset"}\n')
+            assert ask(stop, b'{"cmd": "estop"}\n')["ok"]
+            refused = ask(stop, b'{"cmd": "reset"}\n')
         finally:
             stop.close()
         assert refused["code"] == "invalid" and "takes only abort, estop, jog_stop, stop, wait" in refused["error"]
@@ -72,7 +62,7 @@ def test_one_user_cannot_take_every_slot_and_the_stop_socket_still_stops(limits_
     deadline = time.monotonic() + 5.0
     while time.monotonic() < deadline:  # the slots come back once the daemon sees the closes
         sock = _connect(limits_daemon.socket_path)
-        reply = _ask(sock, b'{"cmd": "status"}\n')
+        reply = ask(sock, b'{"cmd": "status"}\n')
         sock.close()
         if reply["ok"]:
             break
