@@ -10,19 +10,10 @@ import numpy as np
 import pytest
 
 from cellctl.cli import main
+from tests.cellctl.cli_run import run
 
 REPO = Path(__file__).resolve().parents[2]
 CAMERAS = str(REPO / "config" / "cameras.yaml")
-
-
-def run(capsys, *args):
-    try:
-        main(list(args))
-        code = 0
-    except SystemExit as exit_:
-        code = exit_.code if isinstance(exit_.code, int) else 1
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 @pytest.fixture(scope="module")

@@ -11,20 +11,11 @@ from pathlib import Path
 
 import pytest
 
-from cellctl.cli import command, main
+from cellctl.cli import command
 from cellctl.cli.common import EXIT_CODES
+from tests.cellctl.cli_run import run
 
 REPO = Path(__file__).resolve().parents[3]
-
-
-def run(capsys, *args: str) -> tuple[int, str, str]:
-    try:
-        main(list(args))
-        code = 0
-    except SystemExit as done:
-        code = done.code if isinstance(done.code, int) else 1
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def _paths(cmd, prefix=()):
