@@ -192,6 +192,12 @@ def up(
     speed: float = typer.Option(1.0, "--speed", help="Plant clock K times real time."),
     feed_items: int = typer.Option(0, "--feed", help="Put N items on the belt, one at a time as the running cell takes them."),
     json_out: bool = typer.Option(False, "--json", help="Only the JSON line on stdout (no progress on stderr)."),
+    mqtt: str = typer.Option(None, "--mqtt", help="Broker URL of the daemon's mqtt: section (docs/plant.md)."),
+    opcua: str = typer.Option(None, "--opcua", help="OPC UA endpoint of the daemon's opcua: section (cell K: port + K - 1)."),
+    cells: int = typer.Option(1, "--cells", help="Run N simulated cells side by side (folders STATE_DIR/<cell id>)."),
+    site: str = typer.Option("sim", "--site", help="Site name of the cells' topics (cellctl/<site>/<cell>/...)."),
+    cell_id: str = typer.Option(None, "--cell-id", help="The cell's id (several: NAME-1 ... NAME-N; default cell-1 ...)."),
+    restart: bool = typer.Option(False, "--restart", help="Start a daemon that died again instead of ending."),
 ) -> None:
     """The simulated devices and the daemon on them, each in its own process, until SIGTERM/SIGINT.
 
@@ -213,14 +219,16 @@ def up(
         sys.stdout.write(json.dumps(line) + "\n")
         sys.stdout.flush()
         if not json_out:
-            print(f"sim up: ready; try `CELLCTL_SOCKET={line['socket']} cellctl status`; Ctrl-C stops",
+            socket = line["socket"] if "socket" in line else line["cells"][0]["socket"]
+            print(f"sim up: ready; try `CELLCTL_SOCKET={socket} cellctl status`; Ctrl-C stops",
                   file=sys.stderr, flush=True)
 
     def say(text: str) -> None:
         if not json_out:
             print(text, file=sys.stderr, flush=True)
 
-    options = load_object(UP_OPTIONS)(config=config, state_dir=state_dir, speed=speed, feed=feed_items)
+    options = load_object(UP_OPTIONS)(config=config, state_dir=state_dir, speed=speed, feed=feed_items, mqtt=mqtt,
+                                      opcua=opcua, cells=cells, site=site, cell_id=cell_id, restart=restart)
     raise typer.Exit(load_object(UP_TARGET)(options, emit, say))
 
 

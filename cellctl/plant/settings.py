@@ -46,6 +46,22 @@ def _topic_level(value: str) -> str:
     return value
 
 
+def check_name(value: str, what: str) -> str:
+    """A site or cell name (one topic level), else a ConfigError naming ``what``.
+
+    >>> check_name("cell-1", "--cell-id")
+    'cell-1'
+    >>> check_name("a+b", "--cell-id")
+    Traceback (most recent call last):
+    ...
+    cellctl.errors.ConfigError: --cell-id: must be 1-64 letters, digits, '-', '_' or '.' (a topic level: no '/', '+' or '#') (got 'a+b')
+    """
+    try:
+        return _topic_level(value)
+    except ValueError as err:
+        raise ConfigError(f"{what}: {err} (got {value!r})") from None
+
+
 class MqttTls(BaseModel):
     """TLS to the broker: the CA that signed it, optionally a client certificate."""
 
