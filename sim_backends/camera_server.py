@@ -16,6 +16,9 @@ Endpoints (all replies close the connection)::
                                     back; X-Parts "left:LEN,right:LEN", X-Sequence
                                     "S1,S2", one X-Timestamp-S
     GET    /faults                  the active faults (JSON list)
+    GET    /truth/cameras           the cameras the server renders with (a cameras.yaml as
+                                    JSON: the true cameras, ``sim.camera_error``)
+    GET    /board                   the calibration board on the belt (null when none)
     GET    /truth                   the plant's ground truth (read-only, for `sim run`):
                                     plant time, every item's pose/state/box, the pads,
                                     the plant's own safety counters
@@ -28,6 +31,12 @@ Endpoints (all replies close the connection)::
     POST   /faults                  inject one: {"kind": "camera_black", "target": "left",
                                     "duration_s": 2.0, ...params}; any kind of
                                     sim_backends.faults.KINDS (the whole cell's faults)
+    POST   /board                   lay a ChArUco board face up on the belt: the keys of
+                                    board.yaml (calibration contract) and "x_mm", "y_mm" (its
+                                    centre, world), "yaw_deg", "thickness_mm"; it stays where
+                                    it was laid (the belt does not carry it) and covers
+                                    what lies under it
+    DELETE /board                   take it away
     DELETE /faults[?kind=K]         clear faults of kind K (all when omitted)
     DELETE /items/<id>              the operator takes the item away (belt, pads or floor):
                                     state removed_by_operator; 404 for an unknown id
@@ -39,6 +48,10 @@ Camera poses at the render instant (world frame = PA-10 base, mm):
 - ``left``/``right``: ``plant.arm.flange_pose_world() · T_flange_hand ·
   T_hand_cam``; without an arm component the hand stays at the nominal
   observation pose above the pick station.
+
+True cameras: the hand cameras render with the cameras file plus the
+configured calibration error (:func:`true_cameras`), so that a cell run with
+the nominal file shows what an uncalibrated cell does.
 
 Faults (``plant.faults``, target = camera name): ``camera_black`` → an all-zero
 image with a new sequence number; ``camera_frozen`` → the previous image again
@@ -67,6 +80,7 @@ import numpy as np
 from cellctl.config.cameras import CamerasConfig
 from sim_backends.faults import KINDS
 from sim_backends.scene import Lighting, PlacedItem, RenderCamera, Scene, render
+from sim_backends.scene.board import PlacedBoard, lying_on_belt
 
 HAND_CAMERAS = ("left", "right")
 PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 1]  # speed over size on loopback
@@ -131,6 +145,9 @@ class FrameRenderer:
         self._sequence = {name: 0 for name in self.cameras}
         self._last: dict[str, _Rendered] = {}
         self.renders = 0
+        #: The calibration board on the belt (``POST /board``), or None.
+        self.board: PlacedBoard | None = None
+        self.board_request: dict[str, Any] | None = None
 
     @property
     def cameras(self) -> tuple[str, ...]:
@@ -216,6 +233,7 @@ class FrameRenderer:
                         ),
                         seed=(self.seed * 1_000_003 + sequence * 31 + self.cameras.index(name)) % (2**31),
                         belt_position_mm=belt_position_mm,  # the belt's texture moves with it
+                        board=self.board,
                     )
                     image = render(RenderCamera.from_config(cfg, T_world_cam), scene)
                 ok, png = cv2.imencode(".png", image, PNG_PARAMS)
@@ -231,6 +249,53 @@ def _cloths(seed: int) -> list[Any]:
     from sim_backends.scene import benchmark_items
 
     return benchmark_items(seed=seed)  # one set per seed: the renderer's caches stay warm
+
+
+def true_cameras(sim: Any, nominal: CamerasConfig, config_path: Any = None) -> CamerasConfig:
+    """The cameras the frame server renders with, for the ``sim:`` section ``sim``:
+    ``sim.true_cameras`` (a cameras.yaml, relative to the config's folder) when set, else
+    ``nominal`` with ``sim.camera_error`` (:mod:`sim_backends.scene.camera_error`)."""
+    from pathlib import Path
+
+    from cellctl.config.cameras import load_cameras
+    from cellctl.errors import ConfigError
+    from sim_backends.scene.camera_error import cameras_with_error, error_seed
+
+    if sim.true_cameras:
+        if error_seed(sim.camera_error) is not None:
+            raise ConfigError("sim.true_cameras and sim.camera_error: give one of them (camera_error: none)")
+        path = Path(sim.true_cameras)
+        if not path.is_absolute() and config_path is not None:
+            path = Path(config_path).resolve().parent / path
+        return load_cameras(path)
+    return cameras_with_error(nominal, sim.camera_error)
+
+
+def lay_board(renderer: "FrameRenderer", request: Any) -> dict[str, Any]:
+    """``POST /board``: a ChArUco board (the keys of board.yaml) face up on the belt."""
+    from pydantic import ValidationError
+
+    from cellctl.calibration.board import BoardConfig
+    from cellctl.config.loader import format_validation_error
+
+    if not isinstance(request, dict):
+        raise ValueError("expected a JSON object")
+    place = {key: request.pop(key) for key in ("x_mm", "y_mm", "yaw_deg", "thickness_mm") if key in request}
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in place.values()):
+        raise ValueError(f"x_mm, y_mm, yaw_deg and thickness_mm must be finite numbers, got {place!r}")
+    try:
+        board = BoardConfig.model_validate(request)
+    except ValidationError as err:
+        raise ValueError(format_validation_error(err, "board")) from None
+    geometry = renderer.geometry
+    placed = lying_on_belt(board.cv_board, (float(place.get("x_mm", geometry.belt_centre_x_mm)),
+                                            float(place.get("y_mm", geometry.pick_station_y_mm))),
+                           geometry.belt_z_mm, yaw_deg=float(place.get("yaw_deg", 0.0)),
+                           thickness_mm=float(place.get("thickness_mm", 0.0)))
+    with renderer._lock:
+        renderer.board = placed
+        renderer.board_request = {**board.model_dump(), **place}
+    return {"ok": True, "board": renderer.board_request, "T_world_board": placed.T_world_board.tolist()}
 
 
 def plant_truth(plant: Any) -> dict[str, Any]:
@@ -436,6 +501,12 @@ def _make_handler(renderer: FrameRenderer) -> type[BaseHTTPRequestHandler]:
                 self._json(200, renderer.plant.faults.snapshot())
             elif parts == ["truth"]:
                 self._json(200, plant_truth(renderer.plant))
+            elif parts == ["truth", "cameras"]:
+                self._json(200, renderer.calibration.model_dump())
+            elif parts == ["board"]:
+                board = renderer.board
+                self._json(200, None if board is None else {**(renderer.board_request or {}),
+                                                            "T_world_board": board.T_world_board.tolist()})
             else:
                 self._json(404, {"error": f"no such endpoint {url.path}"})
 
@@ -487,6 +558,15 @@ def _make_handler(renderer: FrameRenderer) -> type[BaseHTTPRequestHandler]:
                     return
                 self._json(200, reply)
                 return
+            if parts == ["board"]:
+                length = int(self.headers.get("Content-Length") or 0)
+                try:
+                    reply = lay_board(renderer, json.loads(self.rfile.read(length) or b"{}"))
+                except (ValueError, TypeError) as err:
+                    self._json(400, {"error": f"board: {err}"})
+                    return
+                self._json(200, reply)
+                return
             if parts and parts[0] == "items" and len(parts) <= 2:
                 length = int(self.headers.get("Content-Length") or 0)
                 try:
@@ -529,6 +609,11 @@ def _make_handler(renderer: FrameRenderer) -> type[BaseHTTPRequestHandler]:
                     self._json(404, {"error": f"items: no item {parts[1]!r} in the cell"})
                     return
                 self._json(200, reply)
+                return
+            if parts == ["board"]:
+                with renderer._lock:
+                    renderer.board, renderer.board_request = None, None
+                self._json(200, {"ok": True})
                 return
             if url.path.rstrip("/") != "/faults":
                 self._json(404, {"error": f"no such endpoint {url.path}"})

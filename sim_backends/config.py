@@ -96,6 +96,11 @@ class SimSection(BaseModel):
     camera_server: CameraServerSpec = Field(default_factory=CameraServerSpec)
     items: list[ItemSpec] = Field(default_factory=list)
     faults: list[FaultSpec] = Field(default_factory=list)
+    # The hand cameras the frame server renders with (sim_backends.scene.camera_error):
+    # none (the cameras file itself), realistic, or a seed of another draw of the error;
+    # true_cameras: a cameras.yaml to render with instead (camera_error then must be none).
+    camera_error: str | int = "none"
+    true_cameras: str | None = None
     # The arm's joints at start-up (degrees, S1..W2).  Default: the hand at the
     # nominal observation pose over the pick station (flange at (-700, 0, 615)
     # pointing down: `cellctl kin ik --xyz=-700,0,615 --rpy 180,0,0`), so the
@@ -104,6 +109,14 @@ class SimSection(BaseModel):
     arm_initial_deg: Annotated[list[float], Field(min_length=7, max_length=7)] = Field(
         default_factory=lambda: list(OBSERVATION_JOINTS_DEG)
     )
+
+    @field_validator("camera_error", mode="before")
+    @classmethod
+    def _camera_error(cls, value: str | int) -> str | int:
+        from sim_backends.scene.camera_error import error_seed
+
+        error_seed(value)
+        return value
 
 
 _FAULT_LIST = TypeAdapter(list[FaultSpec])

@@ -231,9 +231,9 @@ def start_cell(
 
 
 def _start_cameras(plant: Plant, cameras: CamerasSection, sim: SimSection, config_path: str | Path):
-    from sim_backends.camera_server import CellGeometry, start_camera_server
+    from sim_backends.camera_server import CellGeometry, start_camera_server, true_cameras
 
-    calibration = load_cameras(cameras.calibration_path(config_path))
+    calibration = true_cameras(sim, load_cameras(cameras.calibration_path(config_path)), config_path)
     geometry = CellGeometry(lux=sim.lighting.lux, light_source=sim.lighting.source, exposure_s=sim.camera_server.exposure_s)
     return start_camera_server(
         plant,

@@ -64,7 +64,7 @@ from urllib.parse import urlsplit, urlunsplit
 
 from cellctl.errors import CellError, ConfigError, SupervisorError
 from cellctl.logs import get_logger
-from sim_backends.harness.configs import daemon_config, run_config
+from sim_backends.harness.configs import daemon_config, run_config, set_camera_error
 from sim_backends.harness.feeder import CLOTHS, ENTRY_Y_MM, FEED_CLEAR_Y_MM
 from sim_backends.harness.processes import DaemonProcess, SimProcess
 from sim_backends.run import RunOptions
@@ -96,6 +96,8 @@ class UpOptions:
     cell_id: str | None = None
     #: Start a daemon that died on its own again instead of ending ``sim up``.
     restart: bool = False
+    #: The simulated cameras' calibration error (``sim.camera_error``: none, realistic or a seed).
+    camera_error: str = "none"
 
 
 #: More cells than this would not fit a cell PC (each is a simulator and a daemon).
@@ -316,6 +318,7 @@ class UpCell:
         self.config_path = run_config(RunOptions(config=options.config, items=0, seed=options.seed + self.index,
                                                  speed=options.speed), self.folder)
         _adapt(self.config_path, options.speed)
+        set_camera_error(self.config_path, options.camera_error)
         data = load_yaml(self.config_path)
         self.sections = plant_sections_for(data, options, self.name, self.index)
         # The simulator's copy has no plant sections (it connects to no broker); the

@@ -198,6 +198,8 @@ def up(
     site: str = typer.Option("sim", "--site", help="Site name of the cells' topics (cellctl/<site>/<cell>/...)."),
     cell_id: str = typer.Option(None, "--cell-id", help="The cell's id (several: NAME-1 ... NAME-N; default cell-1 ...)."),
     restart: bool = typer.Option(False, "--restart", help="Start a daemon that died again instead of ending."),
+    camera_error: str = typer.Option("none", "--camera-error",
+                                     help="The simulated cameras' calibration error: none, realistic or a seed."),
 ) -> None:
     """The simulated devices and the daemon on them, each in its own process, until SIGTERM/SIGINT.
 
@@ -214,6 +216,9 @@ def up(
         raise typer.BadParameter(f"--feed: must be 0 or more, got {feed_items}")
     if not config.is_file():
         raise ConfigError(f"{config}: file not found")
+    if not (camera_error in ("none", "realistic") or camera_error.isdigit()):
+        raise typer.BadParameter(f"--camera-error: must be none, realistic or a seed (an integer >= 0), "
+                                 f"got {camera_error!r}")
 
     def emit(line: dict) -> None:
         sys.stdout.write(json.dumps(line) + "\n")
@@ -228,7 +233,8 @@ def up(
             print(text, file=sys.stderr, flush=True)
 
     options = load_object(UP_OPTIONS)(config=config, state_dir=state_dir, speed=speed, feed=feed_items, mqtt=mqtt,
-                                      opcua=opcua, cells=cells, site=site, cell_id=cell_id, restart=restart)
+                                      opcua=opcua, cells=cells, site=site, cell_id=cell_id, restart=restart,
+                                      camera_error=camera_error)
     raise typer.Exit(load_object(UP_TARGET)(options, emit, say))
 
 

@@ -57,6 +57,20 @@ def run_config(options: Any, folder: Path) -> Path:
     return path
 
 
+def set_camera_error(config_path: Path, spec: str | int) -> None:
+    """Set ``sim.camera_error`` of a run config (the simulated cameras' calibration error,
+    :mod:`sim_backends.scene.camera_error`); ``none`` leaves the file as it is."""
+    import yaml
+
+    from sim_backends.scene.camera_error import error_seed
+
+    if error_seed(spec) is None:
+        return
+    data = load_yaml(config_path)
+    data["sim"] = {**(data.get("sim") or {}), "camera_error": spec}
+    Path(config_path).write_text(yaml.safe_dump(data, sort_keys=False))
+
+
 def daemon_config(run_config_path: Path, urls: dict[str, Any], folder: Path) -> Path:
     """A copy of a run config (:func:`run_config`) for ``cellctl daemon``: every
     device address taken from the ``urls`` of ``cellctl sim serve``, so the

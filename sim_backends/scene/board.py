@@ -105,6 +105,103 @@ def render_board(cam: RenderCamera, board: "cv2.aruco.CharucoBoard", T_world_boa
     """
     tex = board_texture(board)
     rays = _sample_rays(cam, supersample)
+    map_x, map_y, depth = _texture_maps(cam, tex, T_world_board, rays)
+    texture = _low_passed(tex, cam, depth, supersample)
+    # Outside the paper the ray sees the grey background.
+    sampled = cv2.remap(texture.astype(np.float32), map_x, map_y, cv2.INTER_LINEAR,
+                        borderMode=cv2.BORDER_CONSTANT, borderValue=float(background) / gain)
+    picture = gain * sampled
+    picture = cv2.resize(picture, (cam.width, cam.height), interpolation=cv2.INTER_AREA)
+    if blur_sigma_px > 0:
+        picture = cv2.GaussianBlur(picture, (0, 0), blur_sigma_px)
+    if noise_sigma > 0:
+        picture = picture + np.random.default_rng(seed).normal(0.0, noise_sigma, picture.shape)
+    grey = np.clip(np.rint(picture), 0, 255).astype(np.uint8)
+    return cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR)
+
+
+# Albedo of the printed board: the paper's white and the toner's black.
+PAPER_ALBEDO = 0.85
+TONER_ALBEDO = 0.04
+
+
+@dataclass(frozen=True, eq=False)
+class PlacedBoard:
+    """A board lying in the world at ``T_world_board`` (Σ_B of the module docstring)."""
+
+    board: "cv2.aruco.CharucoBoard"
+    T_world_board: np.ndarray
+
+
+def lying_on_belt(board: "cv2.aruco.CharucoBoard", centre_xy_mm: tuple[float, float], belt_z_mm: float, *,
+                  yaw_deg: float = 0.0, thickness_mm: float = 0.0) -> PlacedBoard:
+    """The board face up on the belt: its centre at ``centre_xy_mm``, its face
+    ``thickness_mm`` above the belt, Σ_B's x turned ``yaw_deg`` from world x about world z
+    (z_B points down into the belt, so y_B runs along world −y at yaw 0)."""
+    sx, sy = board.getChessboardSize()
+    half = 0.5 * board.getSquareLength() * np.array([sx, sy, 0.0])
+    c, s = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
+    T = np.eye(4)
+    T[:3, :3] = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ np.diag([1.0, -1.0, -1.0])
+    T[:3, 3] = np.array([centre_xy_mm[0], centre_xy_mm[1], belt_z_mm + thickness_mm]) - T[:3, :3] @ half
+    return PlacedBoard(board, T)
+
+
+def board_albedo(cam: RenderCamera, placed: PlacedBoard, supersample: int = 2
+                 ) -> tuple[tuple[int, int, int, int], np.ndarray, np.ndarray] | None:
+    """The board in ``cam``'s image as albedo: ((u0, v0, u1, v1), albedo, coverage), both
+    (v1 − v0, u1 − u0) float32 over the paper's bounding box (coverage: the fraction of each
+    pixel the paper covers); None when the paper is not in the image.  Sampled like
+    :func:`render_board` (``supersample``² rays per pixel, averaged)."""
+    board, tex = placed.board, board_texture(placed.board)
+    sx, sy = board.getChessboardSize()
+    m = tex.margin_mm
+    w, h = sx * board.getSquareLength(), sy * board.getSquareLength()
+    paper = np.array([[-m, -m, 0], [w + m, -m, 0], [w + m, h + m, 0], [-m, h + m, 0]], np.float64)
+    in_cam = transform_points(cam.T_cam_world @ placed.T_world_board, paper)
+    if np.all(in_cam[:, 2] <= 0):
+        return None
+    if np.all(in_cam[:, 2] > 1.0):
+        uv = cam.project(transform_points(placed.T_world_board, paper))
+        u0, v0 = np.floor(uv.min(axis=0)).astype(int) - 2
+        u1, v1 = np.ceil(uv.max(axis=0)).astype(int) + 3
+        u0, v0, u1, v1 = max(u0, 0), max(v0, 0), min(u1, cam.width), min(v1, cam.height)
+    else:  # the paper reaches behind the camera: every pixel may see it
+        u0, v0, u1, v1 = 0, 0, cam.width, cam.height
+    if u1 <= u0 or v1 <= v0:
+        return None
+    s = supersample
+    rays = _sample_rays(cam, s)[v0 * s:v1 * s, u0 * s:u1 * s]
+    map_x, map_y, depth = _texture_maps(cam, tex, placed.T_world_board, rays)
+    texture = _low_passed(tex, cam, depth, s)
+    ink = cv2.remap(texture.astype(np.float32), map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                    borderValue=0.0)
+    cover = cv2.remap(np.ones(tex.image.shape, np.float32), map_x, map_y, cv2.INTER_LINEAR,
+                      borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+    size = (u1 - u0, v1 - v0)
+    coverage = cv2.resize(cover, size, interpolation=cv2.INTER_AREA)
+    shade = cv2.resize(ink, size, interpolation=cv2.INTER_AREA)  # paper-weighted texel value
+    albedo = TONER_ALBEDO * coverage + (PAPER_ALBEDO - TONER_ALBEDO) * shade / 255.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        albedo = np.where(coverage > 1e-6, albedo / np.maximum(coverage, 1e-6), 0.0).astype(np.float32)
+    return (int(u0), int(v0), int(u1), int(v1)), albedo, coverage
+
+
+def draw_board(albedo: np.ndarray, cam: RenderCamera, placed: PlacedBoard, supersample: int = 2) -> None:
+    """Paint the board over the (h, w, 3) float32 ``albedo`` of a scene (in place): it lies on top."""
+    drawn = board_albedo(cam, placed, supersample)
+    if drawn is None:
+        return
+    (u0, v0, u1, v1), grey, coverage = drawn
+    roi = albedo[v0:v1, u0:u1]
+    c = coverage[..., None]
+    roi *= 1.0 - c
+    roi += c * grey[..., None]
+
+
+def _texture_maps(cam: RenderCamera, tex: BoardTexture, T_world_board: np.ndarray, rays: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray, float]:
+    """cv2.remap maps into the board texture for ``rays`` (…, 2), and the board's depth."""
     T_cam_board = cam.T_cam_world @ np.asarray(T_world_board, np.float64)
     R, origin = T_cam_board[:3, :3], T_cam_board[:3, 3]
     normal = R[:, 2]
@@ -119,24 +216,16 @@ def render_board(cam: RenderCamera, board: "cv2.aruco.CharucoBoard", T_world_boa
     map_x = ((bx + tex.margin_mm) * tex.px_per_mm - 0.5).astype(np.float32)
     map_y = ((by + tex.margin_mm) * tex.px_per_mm - 0.5).astype(np.float32)
     map_x[~hit] = -1e6
-    # Low-pass the texture to the sampling rate at the board's centre (no aliasing of the squares).
-    depth = max(float(origin[2]), 1.0)
-    samples_per_mm = float(cam.K[0, 0]) * supersample / depth
+    return map_x, map_y, max(float(origin[2]), 1.0)
+
+
+def _low_passed(tex: BoardTexture, cam: RenderCamera, depth_mm: float, supersample: int) -> np.ndarray:
+    """The texture low-passed to the sampling rate at ``depth_mm`` (no aliasing of the squares)."""
+    samples_per_mm = float(cam.K[0, 0]) * supersample / depth_mm
     texels_per_sample = tex.px_per_mm / samples_per_mm
-    texture = tex.image
     if texels_per_sample > 1.0:
-        texture = cv2.GaussianBlur(texture, (0, 0), 0.5 * texels_per_sample)
-    # Outside the paper the ray sees the grey background.
-    sampled = cv2.remap(texture.astype(np.float32), map_x, map_y, cv2.INTER_LINEAR,
-                        borderMode=cv2.BORDER_CONSTANT, borderValue=float(background) / gain)
-    picture = gain * sampled
-    picture = cv2.resize(picture, (cam.width, cam.height), interpolation=cv2.INTER_AREA)
-    if blur_sigma_px > 0:
-        picture = cv2.GaussianBlur(picture, (0, 0), blur_sigma_px)
-    if noise_sigma > 0:
-        picture = picture + np.random.default_rng(seed).normal(0.0, noise_sigma, picture.shape)
-    grey = np.clip(np.rint(picture), 0, 255).astype(np.uint8)
-    return cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR)
+        return cv2.GaussianBlur(tex.image, (0, 0), 0.5 * texels_per_sample)
+    return tex.image
 
 
 def board_pose_facing(board: "cv2.aruco.CharucoBoard", distance_mm: float) -> np.ndarray:

@@ -22,11 +22,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import lru_cache
+from typing import Any
 
 import cv2
 import numpy as np
 
 from sim_backends.scene import world
+from sim_backends.scene.board import draw_board
 from sim_backends.scene.camera import LRUCache, RenderCamera
 from sim_backends.scene.items import SPEC_STEP_PX, PlacedItem
 from sim_backends.scene.lighting import Lighting
@@ -50,7 +52,9 @@ class Scene:
     """What the cameras see: items on the belt, the light, and a noise seed.
 
     ``belt_position_mm`` shifts the belt's own texture (it moves with the items);
-    ``glints=False`` leaves out the bag's specular highlights (ablations, tests).
+    ``glints=False`` leaves out the bag's specular highlights (ablations, tests);
+    ``board`` is a calibration board (:class:`sim_backends.scene.board.PlacedBoard`)
+    drawn over the belt and the items, as a sheet laid on top of them.
     """
 
     items: tuple[PlacedItem, ...] | list[PlacedItem] = ()
@@ -59,6 +63,7 @@ class Scene:
     belt_position_mm: float = 0.0
     glints: bool = True
     belt_z_mm: float = world.BELT_Z_MM
+    board: Any = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "items", tuple(self.items))
@@ -311,6 +316,8 @@ def render(cam: RenderCamera, scene: Scene, *, noise: bool = True) -> np.ndarray
     order = sorted(scene.items, key=lambda p: -float((T_cw @ p.T_world_item @ [0, 0, p.item.thickness_mm, 1])[2]))
     for placed in order:
         _draw_item(albedo, cam, placed, rays, lamps if scene.glints else None)
+    if scene.board is not None:
+        draw_board(albedo, cam, scene.board)
     signal = np.multiply(albedo, _exposure_map(cam, scene.lighting), out=albedo)
     if noise:
         # Shot noise has variance DN / (e⁻ per DN); read noise adds READ_NOISE_DN².
