@@ -42,7 +42,7 @@ its own ``sim serve``, daemon, ledger, seed (``seed + K - 1``) and folder
 ``STATE_DIR/<cell id>`` (with its own ``up.json``, for ``sim feed``), all on
 the one broker; cell K's OPC UA server listens on the given port + K - 1.
 With one cell the line and the folder are as above (plus ``cell``, ``site``,
-``mqtt``, ``opcua``, ``restarts``); with several the line is ``{"cells": [one
+``mqtt``, ``opcua``, ``daemon_pid``, ``restarts``); with several the line is ``{"cells": [one
 line per cell], "state_dir", "speed", "pid", "site", "mqtt"}``.
 """
 
@@ -351,7 +351,7 @@ class UpCell:
                      "logs": {"daemon": str(daemon.log_path), "sim": str(self.folder / "sim-serve.log"),
                               "audit": str(self.folder / "audit.jsonl")},
                      "cell": self.name, "opcua": (self.sections.get("opcua") or {}).get("endpoint"),
-                     "restarts": self.restarts}
+                     "daemon_pid": daemon.process.pid, "restarts": self.restarts}
 
     def _start_daemon(self) -> None:
         self.daemon = DaemonProcess(self.daemon_path, self.folder, self.ledger, self.options.speed,
@@ -381,7 +381,7 @@ class UpCell:
         finally:
             signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
         self.line["logs"]["daemon"] = str(self.daemon.log_path)
-        self.line["restarts"] = self.restarts
+        self.line.update(daemon_pid=self.daemon.process.pid, restarts=self.restarts)
         return True
 
     def _who(self) -> str:

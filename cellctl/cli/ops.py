@@ -116,6 +116,10 @@ def _status_table(status: dict[str, Any]) -> Table:
             free = boxes.get("free") or []
             table.add_row("boxes", f"set {boxes.get('box_set')}: {len(free)} of {boxes.get('total')} free"
                           + (f" (next {free[0]})" if free else ""))
+    from cellctl.cli.plant import link_rows  # MQTT and OPC UA, when the daemon runs a plant link
+
+    for name, text in link_rows(status.get("plant")):
+        table.add_row(name, escape(text))
     return table
 
 

@@ -83,5 +83,41 @@ def hash_password_cmd() -> None:
     print(hash_password(line))
 
 
+def link_rows(plant: dict | None) -> list[tuple[str, str]]:
+    """The plant link's rows of ``cellctl status`` (the daemon's ``status["plant"]``).
+
+    >>> link_rows({"mqtt": {"connected": False, "broker": "mqtt://b:1883", "topic_root": "cellctl/s/c",
+    ...                     "message": "broker mqtt://b:1883 unreachable", "outbox_waiting": 7, "outbox_limit": 100,
+    ...                     "in_flight": 0, "last_error": {"message": "broker mqtt://b:1883 unreachable",
+    ...                                                    "time": "2026-12-16T18:00:00.000Z"}}, "opcua": None})
+    ... # doctest: +NORMALIZE_WHITESPACE
+    [('plant mqtt', 'NOT connected to mqtt://b:1883 (cellctl/s/c); outbox 7 waiting of 100, 0 in flight'),
+     ('plant mqtt now', 'broker mqtt://b:1883 unreachable'),
+     ('plant last error', '2026-12-16T18:00:00.000Z broker mqtt://b:1883 unreachable')]
+    """
+    if not plant:
+        return []
+    if plant.get("error"):
+        return [("plant link", f"status unreadable: {plant['error']}")]
+    rows = []
+    mqtt = plant.get("mqtt")
+    if mqtt:
+        waiting = mqtt.get("outbox_waiting")
+        outbox = (f"outbox {waiting} waiting of {mqtt.get('outbox_limit')}" if waiting is not None
+                  else "outbox unreadable")
+        rows.append(("plant mqtt", f"{'connected' if mqtt.get('connected') else 'NOT connected'} to "
+                                   f"{mqtt.get('broker')} ({mqtt.get('topic_root')}); {outbox}, "
+                                   f"{mqtt.get('in_flight', 0)} in flight"))
+        if mqtt.get("message"):
+            rows.append(("plant mqtt now", str(mqtt["message"])))
+        last = mqtt.get("last_error")
+        if last:
+            rows.append(("plant last error", f"{last.get('time')} {last.get('message')}"))
+    opcua = plant.get("opcua")
+    if opcua:
+        rows.append(("plant opc ua", f"{opcua.get('endpoint')}: {opcua.get('problem') or 'serving'}"))
+    return rows
+
+
 def register(app: typer.Typer) -> None:
     app.add_typer(plant_app, name="plant")

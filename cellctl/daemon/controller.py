@@ -85,6 +85,8 @@ class ApiController:
         self._lock = threading.RLock()
         self._tracked: OrderedDict[int, _Tracked] = OrderedDict()
         self._remove_listener = self.machine.add_listener(self._on_transition)
+        #: The plant link's ``status()`` (MQTT, OPC UA), set by the daemon when it started one.
+        self.plant_status: Callable[[], dict[str, Any]] | None = None
 
     # -- reading -----------------------------------------------------------
 
@@ -92,7 +94,8 @@ class ApiController:
         """The machine's snapshot, the cell (devices, dry run), manual motion (``joints_deg``,
         ``homed``, ``tool_pose``, ``motion*``, ``jog``), ``inputs`` (the coupler's, with devices;
         ``io_error`` when it does not answer), ``cycle`` (cell mode: ``item``, ``step``,
-        ``last_error``, …) and ``attention``."""
+        ``last_error``, …), ``attention`` and, when the daemon runs a plant link, ``plant``
+        (:meth:`cellctl.plant.link.PlantLink.status`)."""
         snapshot = self.machine.snapshot()
         snapshot.update(describe(self.cell))
         snapshot.update(self.cell.motion_status())
@@ -108,6 +111,11 @@ class ApiController:
         if cycle is not None:
             snapshot["cycle"] = cycle
         snapshot["attention"] = operator_attention(self.cell)
+        if self.plant_status is not None:
+            try:
+                snapshot["plant"] = self.plant_status()
+            except Exception as err:  # the link's trouble never hides the cell's status
+                snapshot["plant"] = {"error": f"{type(err).__name__}: {err}"}
         return snapshot
 
     def items(self, limit: int = 100) -> list[dict[str, Any]]:

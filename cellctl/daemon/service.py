@@ -185,6 +185,7 @@ def run(options: DaemonOptions) -> int:
             plant = options.plant_link(config, controller, cell.ledger, audit, source=str(options.config))
             if plant is not None:
                 closers.append(plant.close)
+                controller.plant_status = plant.status
 
         def publish(transition: Transition) -> None:
             # The transition's own state: by delivery time the machine may have moved on.

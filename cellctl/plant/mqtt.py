@@ -128,6 +128,7 @@ class Publisher:
         self.published = 0
         self.acknowledged = 0
         self._problem = ""
+        self._last_error: dict[str, str] | None = None  # the latest problem and when, kept once over
         self._problem_lock = threading.Lock()
 
     # -- lifecycle -----------------------------------------------------------
@@ -181,22 +182,26 @@ class Publisher:
 
     @property
     def status(self) -> dict[str, Any]:
-        """``connected``, ``broker``, ``message`` (the problem, if any), the outbox fill and counts."""
+        """``connected``, ``broker``, ``message`` (the problem now, if any), ``last_error``
+        (``{"message", "time"}`` of the latest problem, kept after it is over; None: none yet),
+        the outbox fill and counts."""
         try:
             fill = self.outbox.fill()
             waiting, limit, outbox_message = fill.waiting, fill.limit, fill_message(fill)
         except KNOWN_ERRORS as err:
             waiting, limit, outbox_message = None, None, f"outbox unreadable: {err}"
         with self._problem_lock:
-            problem = self._problem
+            problem, last_error = self._problem, self._last_error
         return {"connected": self._connected.is_set(), "broker": self.settings.url,
-                "topic_root": self.settings.topic_root, "message": outbox_message or problem,
+                "topic_root": self.settings.topic_root, "message": outbox_message or problem, "last_error": last_error,
                 "outbox_waiting": waiting, "outbox_limit": limit, "in_flight": len(self._inflight),
                 "published": self.published, "acknowledged": self.acknowledged}
 
     def _set_problem(self, text: str) -> None:
         with self._problem_lock:
             changed, self._problem = text != self._problem, text
+            if text:
+                self._last_error = {"message": text, "time": _now()}
         if changed and text:
             log.warning("mqtt", message=text)
         elif changed:
