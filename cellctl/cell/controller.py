@@ -153,6 +153,10 @@ class FeedingBelt:
     def photo_eyes(self) -> dict[str, bool]:
         return self.conveyor.photo_eyes()
 
+    def position_mm(self) -> float:
+        """The belt's encoder position (the cycle's put-back checks it has not moved)."""
+        return self.conveyor.status().position_mm
+
     def index(self, distance_mm: float, speed_mm_s: float, timeout_s: float) -> float:
         return self.conveyor.index(distance_mm, speed_mm_s, timeout_s)
 

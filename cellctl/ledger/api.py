@@ -299,6 +299,36 @@ class Ledger:
                 cur.execute("UPDATE items SET updated_at=? WHERE item_id=?", (now, item_id))
             return self._record(cur, item_id)
 
+    def abandon_step(self, item_id: str, step: str, reason: str) -> ItemRecord:
+        """End the open ``step`` as ``abandoned``: it stopped before it changed where the
+        item is (a place whose carry was refused before the valves opened), so the item
+        goes back to the state the step began in (``placing`` -> ``held``).  Idempotent
+        once abandoned; any other open step is refused."""
+        spec = STEPS.get(step)
+        if spec is None:
+            raise ItemTransitionError(f"unknown step {step!r}; steps are {', '.join(STEPS)}")
+        with self._file.write() as cur:
+            row = self._row(cur, item_id)
+            open_step = self._open_step(cur, item_id)
+            if open_step is None or open_step.step != step:
+                last = cur.execute(
+                    "SELECT outcome FROM steps WHERE item_id=? AND step=? ORDER BY attempt DESC LIMIT 1",
+                    (item_id, step),
+                ).fetchone()
+                if open_step is None and last is not None and last["outcome"] == "abandoned":
+                    return self._record(cur, item_id)
+                raise ItemTransitionError(f"item {item_id}: step {step} is not open")
+            state = self._stored_state(row)
+            now = self._stamp()
+            cur.execute("UPDATE steps SET finished_at=?, outcome='abandoned', detail=? "
+                        "WHERE item_id=? AND step=? AND attempt=?",
+                        (now, reason, item_id, step, open_step.attempt))
+            if state is not spec.requires[0]:
+                self._move(cur, item_id, state, spec.requires[0], step, f"{step} abandoned: {reason}", now)
+            else:
+                cur.execute("UPDATE items SET updated_at=? WHERE item_id=?", (now, item_id))
+            return self._record(cur, item_id)
+
     def record_recognition(self, item_id: str, *, x_mm: float, y_mm: float, z_mm: float, theta_deg: float,
                            fitness: float, found: bool, elapsed_ms: float | None = None) -> int:
         """Store one recognition result (each iteration of the approach loop)."""

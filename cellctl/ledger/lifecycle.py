@@ -5,13 +5,17 @@
     arrived -> modelled -> at_pick -> recognized -> picking -> held -> placing -> placed
        any state before placed -> rejected(reason) | needs_attention(step, reason)
        picking -> at_pick (a failed pick: recognise again)
+       placing -> held (a place abandoned before the release: the item still in the pads)
+       held -> at_pick (put back on the belt where it was picked: recognise again)
        needs_attention -> placed | rejected | arrived (the operator decides)
 
 The physical steps of the cycle open and close these transitions
 (:data:`STEPS`): ``model`` (photo at the model station), ``index`` (the belt
 moves the item to the pick station), ``recognize`` (stereo pair and GA),
-``pick`` (descend, valves, vacuum, lift) and ``place`` (move to the box,
-release).  For each step, :data:`ATTENTION_CHECK` says what the operator
+``pick`` (descend, valves, vacuum, lift), ``place`` (move to the box,
+release) and ``put_back`` (a controlled stop with no box for the held item:
+down where it was picked, release, lift; or into the put-back station, which
+rejects it).  For each step, :data:`ATTENTION_CHECK` says what the operator
 must look at when the controller was interrupted in it.
 
 >>> check_transition("item-1", ItemState.HELD, ItemState.PLACING)
@@ -65,8 +69,8 @@ ITEM_TRANSITIONS: Mapping[ItemState, tuple[ItemState, ...]] = {
     I.RECOGNIZED: (I.PICKING, I.AT_PICK, *_OUT),
     I.PICKING: (I.HELD, I.AT_PICK, *_OUT),
     # A held item may still be rejected: the cycle drops it in the reject bin.
-    I.HELD: (I.PLACING, *_OUT),
-    I.PLACING: (I.PLACED, I.NEEDS_ATTENTION),
+    I.HELD: (I.PLACING, I.AT_PICK, *_OUT),
+    I.PLACING: (I.PLACED, I.HELD, I.NEEDS_ATTENTION),
     I.NEEDS_ATTENTION: (I.PLACED, I.REJECTED, I.ARRIVED),
     I.PLACED: (),
     I.REJECTED: (),
@@ -100,6 +104,9 @@ STEPS: Mapping[str, Step] = {
     "pick": Step("pick", (I.RECOGNIZED,), I.PICKING, I.HELD, I.AT_PICK),
     # A release that is not confirmed leaves the item in an unknown place.
     "place": Step("place", (I.HELD,), I.PLACING, I.PLACED, I.NEEDS_ATTENTION),
+    # Back on the belt at the pick station (at_pick: the next Start picks it again); a
+    # release that is not confirmed leaves it in an unknown place, as for the place.
+    "put_back": Step("put_back", (I.HELD,), None, I.AT_PICK, I.NEEDS_ATTENTION),
 }
 
 #: What the operator must check for an item interrupted in a step.
@@ -112,6 +119,8 @@ ATTENTION_CHECK: Mapping[str, str] = {
     "pick": "the arm was picking the item: check whether it is on the suction pads or on the belt",
     "held": "the item is on the suction pads (valves kept open): put it into its box or back on the belt by hand",
     "place": "the arm was placing the item into box {box}: check whether it is in that box or still on the pads",
+    "put_back": "the arm was putting the item back (on the belt at the pick station, or into the put-back "
+                "station): check whether it lies there or is still on the pads",
 }
 
 #: Which step an item is "in" when it rests in a state with no step open.

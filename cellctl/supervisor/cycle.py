@@ -31,7 +31,18 @@ item rests in a state the next :meth:`PickCycle.run_item` resumes from.
 Stopping (the controlled stop) is the exception for an item in the pads: its
 place step still runs (an item is never left hanging in the pads by a Stop),
 and once the cycle rests the arm is parked at the observation pose
-(:meth:`PickCycle.park`); Abort, Hold and Suspend stop before the place.  A
+(:meth:`PickCycle.park`); Abort, Hold and Suspend stop before the place.
+When the place cannot be done in Stopping (no free box, the place step not
+recorded, the carry to the box refused or stopped before the valves opened),
+the item is put back (:meth:`PickCycle._put_back`)::
+
+    belt unmoved since the pick  begin/end "put_back"      -> at_pick
+      down to the pick pose, release confirmed, lift       (the next Start
+                                                             picks it again)
+    else a put-back station      begin "put_back", release -> rejected
+    neither, or the put-back fails: needs_attention and the error raised (Abort)
+
+A
 driver or motion error inside a step leaves the item's whereabouts unknown:
 the item is marked ``needs_attention`` with the step and the error, and the
 error is raised for the worker, which aborts the machine.
@@ -67,6 +78,8 @@ class Belt(Protocol):
 
     def index(self, distance_mm: float, speed_mm_s: float, timeout_s: float) -> float: ...
     def wait_photo_eye(self, name: str, edge: str = "rising", timeout_s: float = 10.0) -> Any: ...
+    # Optional: ``position_mm()``, the belt's encoder position, mm (the put-back checks
+    # that the belt has not moved since the pick); ``photo_eyes()``, the beams.
 
 
 class Valves(Protocol):
@@ -88,6 +101,14 @@ class StereoCamera(Protocol):
     """:class:`drivers.camera.stereo.StereoPair` satisfies this."""
 
     def grab_pair(self, timeout_s: float | None = None) -> tuple[Any, Any]: ...
+
+
+@dataclass(frozen=True)
+class PickedAt:
+    """Where a held item was picked: the pose it was picked at and the belt's position then."""
+
+    pose: Pose
+    belt_mm: float | None
 
 
 @dataclass(frozen=True)
@@ -128,9 +149,12 @@ class Arm(Protocol):
         """Move the hand so that the item is at (0, 0, ·, 0) in Σ_H."""
     def check_pick(self, pose: Pose) -> None:
         """Safe-range check of the whole pick motion; SafetyRangeError, nothing moved."""
-    def approach_and_descend(self, pose: Pose) -> None: ...
+    def approach_and_descend(self, pose: Pose) -> None:
+        """Down to the pick pose planned by the last ``check_pick``; the put-back uses
+        it again with the item in the pads (the same spot on the belt)."""
     def lift(self) -> None: ...
-    def move_to_box(self, box: str) -> None: ...
+    def move_to_box(self, box: str) -> None:
+        """Carry to ``box`` (or to the put-back station, by its name)."""
 
 
 # -- configuration ------------------------------------------------------------
@@ -163,11 +187,16 @@ class CycleSettings:
     release_timeout_s: float = 1.0
     blow_off_output: str = "blow_off"
     blow_off_s: float = 0.15
+    #: Where a held item goes at a controlled stop when neither its box nor the spot on
+    #: the belt it was picked from can take it (a name ``Arm.move_to_box`` knows); None: none.
+    put_back_station: str | None = None
+    #: The belt counts as unmoved since the pick within this (its encoder, mm).
+    put_back_belt_tolerance_mm: float = 2.0
 
     def __post_init__(self) -> None:
         positive = ("arrival_timeout_s", "model_to_pick_mm", "index_speed_mm_s", "index_timeout_s",
                     "grab_timeout_s", "correction_tolerance_mm", "correction_tolerance_deg",
-                    "vacuum_timeout_s", "release_timeout_s", "blow_off_s")
+                    "vacuum_timeout_s", "release_timeout_s", "blow_off_s", "put_back_belt_tolerance_mm")
         for name in positive:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
@@ -179,8 +208,9 @@ class CycleSettings:
             raise ConfigError(f"cycle.pads: pads are numbered 1-4 (got {self.pads!r})")
 
 
-#: Steps that still run once a Stop came (Stopping): the item in the pads goes to its box.
-FINISHED_IN_STOPPING = ("place",)
+#: Steps that still run once a Stop came (Stopping): the item in the pads goes to its box,
+#: or back where it came from.
+FINISHED_IN_STOPPING = ("place", "put_back")
 #: Attention steps of an item that is still at (or just past) the model station.
 ARRIVAL_STEPS = ("arrived", "modelled", "model", "index")
 
@@ -213,6 +243,8 @@ class PickCycle:
         self.config = config or CycleSettings()
         self.box_for = box_for
         self._sleep = sleep
+        #: item id -> where the item now in the pads was picked (for a put-back).
+        self._picked: dict[str, PickedAt] = {}
 
     # -- entry points ----------------------------------------------------------
 
@@ -388,6 +420,7 @@ class PickCycle:
                     self.io.set_valves(c.pads, False)
         if not failure:
             self.ledger.end_step(item_id, "pick", ok=True)
+            self._picked = {item_id: PickedAt(pose, self._belt_position_mm())}
             return
         self.ledger.end_step(item_id, "pick", ok=False, detail=failure)
         log.warning("pick_failed", item=item_id, attempt=step.attempt, reason=failure)
@@ -396,38 +429,128 @@ class PickCycle:
         # Otherwise the item is at_pick again: run_item recognises it once more.
 
     def _place(self, item_id: str) -> None:
-        c = self.config
-        box = self.box_for(item_id)
         self._checkpoint("place")
         # A held item may have been resumed after a stop or hold: it must still
         # hang in the pads before the arm carries "it" to a box.
-        vacuum = self.io.read_inputs().vacuum
-        if not any(vacuum[p - 1] for p in c.pads):
+        if not self._pads_hold():
             self.ledger.mark_attention(item_id, "no suction pad holds the item any more before the place",
                                        step="place")
             return
-        self.ledger.begin_step(item_id, "place", box=box)
+        try:
+            box = self.box_for(item_id)
+            self.ledger.begin_step(item_id, "place", box=box)
+        except KNOWN_ERRORS as err:
+            if self.machine.state is not State.STOPPING:
+                raise
+            self._put_back(item_id, f"no place in a box: {err}")
+            return
+        refused = ""
         with self._step(item_id, "place"):
-            self.arm.move_to_box(box)
-            # "No vacuum" after the release cannot tell a released item from one
-            # that fell on the way (a leak): look before opening the valves.
-            vacuum = self.io.read_inputs().vacuum
-            fell = not any(vacuum[p - 1] for p in c.pads)
-            self.io.set_valves(c.pads, False)
-            self.io.set_output(c.blow_off_output, True)
             try:
-                self._sleep(c.blow_off_s)
-            finally:
-                self.io.set_output(c.blow_off_output, False)
-            try:
-                self.io.wait_vacuum(c.pads, c.release_timeout_s, present=False)
-                released = ""
-            except DriverTimeoutError as err:
-                released = f"release not confirmed: {err}"
-            if fell:
-                released = f"no pad held the item over {box}: it fell during the transfer"
+                self.arm.move_to_box(box)
+            except KNOWN_ERRORS as err:
+                if self.machine.state is not State.STOPPING:
+                    raise
+                # The valves are still open: the item is in the pads, in no box.
+                refused = f"carry to {box} not done: {err}"
+                self.ledger.abandon_step(item_id, "place", refused)
+            released = "" if refused else self._release(f"over {box}")
+        if refused:
+            self._put_back(item_id, refused)
+            return
         self.ledger.end_step(item_id, "place", ok=not released, detail=released)
+        self._picked.pop(item_id, None)
         self.arm.move_to_observation()
+
+    def _release(self, where: str) -> str:
+        """Valves off, blow-off pulse, release confirmed; "" or what went wrong."""
+        c = self.config
+        # "No vacuum" after the release cannot tell a released item from one
+        # that fell on the way (a leak): look before opening the valves.
+        fell = not self._pads_hold()
+        self.io.set_valves(c.pads, False)
+        self.io.set_output(c.blow_off_output, True)
+        try:
+            self._sleep(c.blow_off_s)
+        finally:
+            self.io.set_output(c.blow_off_output, False)
+        try:
+            self.io.wait_vacuum(c.pads, c.release_timeout_s, present=False)
+            released = ""
+        except DriverTimeoutError as err:
+            released = f"release not confirmed: {err}"
+        if fell:
+            released = f"no pad held the item {where}: it fell during the transfer"
+        return released
+
+    def _put_back(self, item_id: str, why: str) -> None:
+        """Stopping, the item in the pads and no box for it (``why``): back on the belt
+        where it was picked (at_pick), else into the put-back station (rejected), then
+        the arm at the observation pose.  With neither, or when the put-back fails, the
+        item is marked needs_attention and the error raised (the worker aborts)."""
+        c = self.config
+        picked = self._picked.get(item_id)
+        gone = self._belt_spot_gone(picked)
+        if gone and not c.put_back_station:
+            reason = f"{why}; not put back: {gone} and no put-back station is configured"
+            self.ledger.mark_attention(item_id, reason, step="place")
+            raise SupervisorError(f"item {item_id}: {reason}")
+        if gone:
+            where, over = (f"into the put-back station {c.put_back_station}",
+                           f"over the put-back station {c.put_back_station}")
+        else:
+            where = over = "on the belt at the pick station"
+        self._checkpoint("put_back")
+        log.warning("put_back", item=item_id, where=where, reason=why)
+        with self._step(item_id, "put_back"):
+            self.ledger.begin_step(item_id, "put_back", detail=f"{where}: {why}")
+            if gone:
+                self.arm.move_to_box(c.put_back_station)
+            else:
+                self.arm.approach_and_descend(picked.pose)
+            released = self._release(over)
+            if not gone:
+                self.arm.lift()
+        if released:
+            self.ledger.end_step(item_id, "put_back", ok=False, detail=f"put back {where}: {released}")
+            raise SupervisorError(f"item {item_id}: {why}; put back {where}: {released}")
+        self._picked.pop(item_id, None)
+        if gone:
+            self.ledger.reject(item_id, f"put back {where} at the controlled stop: {why}")
+        else:
+            self.ledger.end_step(item_id, "put_back", ok=True, detail=f"put back {where}: {why}")
+        self.arm.move_to_observation()
+
+    def _belt_spot_gone(self, picked: PickedAt | None) -> str:
+        """"" while the spot the item was picked from is still under the arm; else why not."""
+        if picked is None:
+            return "where it was picked is not known"
+        if picked.belt_mm is None:
+            # No encoder to read: the cycle itself moves the belt only to bring or index an
+            # item, never while one is held.
+            return ""
+        now = self._belt_position_mm()
+        if not (math.isfinite(picked.belt_mm) and now is not None and math.isfinite(now)):
+            return "the belt's position could not be read"
+        moved = abs(now - picked.belt_mm)
+        if moved > self.config.put_back_belt_tolerance_mm:
+            return f"the belt moved {moved:.1f} mm since the pick"
+        return ""
+
+    def _belt_position_mm(self) -> float | None:
+        """The belt's encoder position; None for a belt without one, NaN when it cannot be read."""
+        read = getattr(self.belt, "position_mm", None)
+        if read is None:
+            return None
+        try:
+            return float(read())
+        except KNOWN_ERRORS as err:
+            log.warning("belt_position_unread", error=str(err))
+            return math.nan
+
+    def _pads_hold(self) -> bool:
+        vacuum = self.io.read_inputs().vacuum
+        return any(vacuum[p - 1] for p in self.config.pads)
 
     # -- helpers -----------------------------------------------------------------
 
@@ -441,8 +564,7 @@ class PickCycle:
     def park(self) -> None:
         """The controlled stop's end: the arm back at the observation pose (clear of
         the belt and the rack) unless a pad still holds something."""
-        vacuum = self.io.read_inputs().vacuum
-        if any(vacuum[p - 1] for p in self.config.pads):
+        if self._pads_hold():
             log.warning("park_skipped", reason="a suction pad still holds an item")
             return
         self.arm.move_to_observation()

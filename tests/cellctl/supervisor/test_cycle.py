@@ -15,6 +15,7 @@ import pytest
 
 from cellctl.errors import DeviceFaultError, DriverTimeoutError, SafetyRangeError, SupervisorError
 from cellctl.ledger import ItemState, Ledger
+from cellctl.ledger.database import LedgerError
 from cellctl.supervisor.cycle import (
     CycleSettings,
     CycleInterrupted,
@@ -35,7 +36,7 @@ class FakeCell:
     """Belt, IO, cameras, vision and arm of a cell, in memory."""
 
     def __init__(self, ledger_path: Path, folder: Path, *, poses, vacuum=(True,), arrivals=1,
-                 lift_keeps=True, release_ok=True, unreachable=False, fault_in=None) -> None:
+                 lift_keeps=True, release_ok=True, unreachable=False, fault_in=None, refuse_boxes=()) -> None:
         self.reader = Ledger.open(ledger_path, readonly=True)
         self.folder = folder
         self.poses = list(poses)
@@ -45,6 +46,8 @@ class FakeCell:
         self.release_ok = release_ok
         self.unreachable = unreachable
         self.fault_in = fault_in
+        self.refuse_boxes = set(refuse_boxes)
+        self.boxes_reached: list[str] = []
         self.held = False
         self.calls: list[tuple[str, str | None, str | None]] = []
         self.on_call = None
@@ -144,20 +147,24 @@ class FakeCell:
 
     def move_to_box(self, box):
         self._seen("to_box")
+        if box in self.refuse_boxes:
+            raise SafetyRangeError(f"refused: above box {box} at [-40.0, 900.0, 300.0] mm is out of reach")
+        self.boxes_reached.append(box)
 
 
 @pytest.fixture
 def setup(tmp_path):
     made = []
 
-    def make(**cell_args):
+    def make(*, settings=None, box_for=None, **cell_args):
         folder = tmp_path / f"cell-{len(made)}"
         folder.mkdir()
         ledger = Ledger.open(folder / "ledger.sqlite3")
         machine = PackMLMachine(initial=State.EXECUTE)
         cell = FakeCell(folder / "ledger.sqlite3", folder, **cell_args)
+        config = CycleSettings(arrival_timeout_s=0.05, blow_off_s=0.001, **(settings or {}))
         cycle = PickCycle(ledger=ledger, machine=machine, belt=cell, io=cell, model_camera=cell, stereo=cell,
-                          vision=cell, arm=cell, config=CycleSettings(arrival_timeout_s=0.05, blow_off_s=0.001))
+                          vision=cell, arm=cell, config=config, **({"box_for": box_for} if box_for else {}))
         made.append((ledger, cell))
         return cycle, cell
 
@@ -410,3 +417,177 @@ def test_a_hold_with_the_item_in_the_pads_still_stops_before_the_place(setup):
     with pytest.raises(CycleInterrupted, match="before place: machine in Holding"):
         cycle.run_item(item.item_id)
     assert cycle.ledger.item("shirt-1").state is I.HELD and "to_box" not in cell.names()
+
+
+# -- the put-back at a controlled stop ----------------------------------------------
+
+
+def no_free_box(item_id):
+    raise SupervisorError(f"no free box left for item {item_id} (2 boxes, all assigned)")
+
+
+def stop_at_lift(cycle, cell):
+    cell.on_call = lambda name: cycle.machine.command("stop") if name == "lift" and \
+        cycle.machine.state is State.EXECUTE else None
+
+
+def after(names, name):
+    """The calls after the last ``name``."""
+    return names[len(names) - names[::-1].index(name):]
+
+
+@pytest.mark.parametrize("cause", ["no free box", "place not recorded", "carry refused"])
+def test_a_stop_with_no_box_for_the_held_item_puts_it_back_where_it_was_picked(setup, cause):
+    cycle, cell = setup(poses=[NEAR, NEAR], refuse_boxes={"box-shirt-1"} if cause == "carry refused" else (),
+                        box_for=no_free_box if cause == "no free box" else None)
+    if cause == "place not recorded":
+        begin = cycle.ledger.begin_step
+
+        def refuse_place(item_id, step, **kwargs):
+            if step == "place":
+                raise LedgerError("ledger write failed: database or disk is full")
+            return begin(item_id, step, **kwargs)
+
+        cycle.ledger.begin_step = refuse_place
+    item = cycle.wait_arrival("shirt-1")
+    stop_at_lift(cycle, cell)
+    with pytest.raises(CycleInterrupted, match="before recognize: machine in Stopping"):
+        cycle.run_item(item.item_id)  # put back, then the cycle rests at the next step
+    record = cycle.ledger.item("shirt-1")
+    assert record.state is I.AT_PICK and record.current_step is None and not cell.held
+    put_back = [s for s in cycle.ledger.steps("shirt-1") if s.step == "put_back"]
+    assert [(s.outcome, s.detail.split(":")[0]) for s in put_back] == [("ok", "put back on the belt at the pick station")]
+    event = cycle.ledger.item_events("shirt-1")[-1]
+    assert (event["from_state"], event["to_state"], event["step"]) == ("held", "at_pick", "put_back")
+    # Down where it was picked, released there (blow-off, confirmed), lifted clear, parked.
+    assert after(cell.names(), "valves_on") == (
+        ["lift"] + (["to_box"] if cause == "carry refused" else [])
+        + ["descend", "valves_off", "blow_off_on", "blow_off_off", "lift", "observe"])
+    assert cell.seen("valves_off") == ("held", "put_back")  # recorded before the release
+    assert cell.boxes_reached == []
+    if cause == "carry refused":
+        place = next(s for s in cycle.ledger.steps("shirt-1") if s.step == "place")
+        assert place.outcome == "abandoned" and "out of reach" in place.detail
+    # The next Start picks it again from the belt.
+    assert [r.item_id for r in cycle.resumable()] == ["shirt-1"]
+
+
+def test_a_put_back_item_is_picked_again_by_the_next_start(setup):
+    cycle, cell = setup(poses=[NEAR, NEAR], refuse_boxes={"box-shirt-1"})
+    stop_at_lift(cycle, cell)
+    with pytest.raises(CycleInterrupted):
+        cycle.run_item(cycle.wait_arrival("shirt-1").item_id)
+    cell.on_call, cell.refuse_boxes = None, set()  # the box is reachable again
+    cycle.machine = PackMLMachine(initial=State.EXECUTE)  # Stopped, Reset, Start
+    assert cycle.run_item("shirt-1").state is I.PLACED
+    assert cell.boxes_reached == ["box-shirt-1"]
+    picks = [s.outcome for s in cycle.ledger.steps("shirt-1") if s.step == "pick"]
+    assert picks == ["ok", "ok"]
+
+
+def test_the_worker_puts_back_parks_and_rests_without_an_error(setup):
+    cycle, cell = setup(poses=[NEAR], box_for=no_free_box)
+    stop_at_lift(cycle, cell)
+    worker = CycleWorker(cycle, poll_s=0.01).start()
+    try:
+        assert cycle.machine.wait_for([State.STOPPING], timeout_s=10)
+        assert worker.wait_at_rest(10.0)
+    finally:
+        worker.stop()
+    assert cycle.machine.state is State.STOPPING and worker.last_error == ""  # no Abort
+    assert cycle.ledger.item(cycle.ledger.items()[-1].item_id).state is I.AT_PICK
+    assert cell.names()[-1] == "observe" and not cell.held
+
+
+def test_a_belt_moved_since_the_pick_puts_the_item_into_the_put_back_station(setup):
+    cycle, cell = setup(poses=[NEAR], refuse_boxes={"box-shirt-1"}, settings={"put_back_station": "reject-tray"})
+    cell.belt_mm = 1000.0
+    cell.position_mm = lambda: cell.belt_mm
+    item = cycle.wait_arrival("shirt-1")
+
+    def stop_and_move_the_belt(name):
+        if name == "lift" and cycle.machine.state is State.EXECUTE:
+            cycle.machine.command("stop")
+        if name == "to_box" and cell.belt_mm == 1000.0:
+            cell.belt_mm += 35.0  # the spot it came from is no longer under the arm
+
+    cell.on_call = stop_and_move_the_belt
+    record = cycle.run_item(item.item_id)
+    assert record.state is I.REJECTED and cell.boxes_reached == ["reject-tray"] and not cell.held
+    assert record.reject_reason.startswith("put back into the put-back station reject-tray at the controlled stop")
+    assert "descend" not in after(cell.names(), "valves_on")  # not onto the belt
+    assert cell.names()[-1] == "observe"
+    put_back = next(s for s in cycle.ledger.steps("shirt-1") if s.step == "put_back")
+    assert put_back.outcome == "rejected"
+
+
+def test_an_unmoved_belt_encoder_puts_the_item_back_on_the_belt(setup):
+    cycle, cell = setup(poses=[NEAR], refuse_boxes={"box-shirt-1"}, settings={"put_back_station": "reject-tray"})
+    cell.position_mm = lambda: 1000.0 + 0.4  # encoder noise, within the tolerance
+    stop_at_lift(cycle, cell)
+    with pytest.raises(CycleInterrupted):
+        cycle.run_item(cycle.wait_arrival("shirt-1").item_id)
+    assert cycle.ledger.item("shirt-1").state is I.AT_PICK and cell.boxes_reached == []
+
+
+@pytest.mark.parametrize("belt", ["moved", "unreadable"])
+def test_no_spot_on_the_belt_and_no_station_flags_the_item_and_aborts(setup, belt):
+    cycle, cell = setup(poses=[NEAR], refuse_boxes={"box-shirt-1"})
+    readings = iter([500.0, 620.0])
+
+    def position():
+        if belt == "unreadable" and cycle.machine.state is State.STOPPING:
+            raise DriverTimeoutError("no reply from the conveyor drive within 0.5 s", device="conveyor")
+        return next(readings)
+
+    cell.position_mm = position
+    stop_at_lift(cycle, cell)
+    with pytest.raises(SupervisorError, match="not put back: the belt( moved 120.0 mm since the pick|"
+                                              "'s position could not be read) and no put-back station"):
+        cycle.run_item(cycle.wait_arrival("shirt-1").item_id)
+    record = cycle.ledger.item("shirt-1")
+    assert record.state is I.NEEDS_ATTENTION and record.attention_step == "place"
+    assert record.attention_reason.startswith("carry to box-shirt-1 not done: refused")
+    assert cell.held and after(cell.names(), "to_box") == []  # still in the pads: nothing more moved
+
+
+def test_a_put_back_whose_release_is_not_confirmed_flags_the_item_and_the_worker_aborts(setup):
+    cycle, cell = setup(poses=[NEAR], arrivals=1, release_ok=False, box_for=no_free_box)
+    stop_at_lift(cycle, cell)
+    with CycleWorker(cycle, poll_s=0.01) as worker:
+        assert cycle.machine.wait_for([State.ABORTING], timeout_s=10)
+    record = cycle.ledger.items()[-1]
+    assert record.state is I.NEEDS_ATTENTION and record.attention_step == "put_back"
+    assert "release not confirmed" in record.attention_reason and "put it back" not in record.attention_check
+    assert "on the belt at the pick station" in record.attention_check
+    assert "put back on the belt at the pick station: release not confirmed" in worker.last_error
+
+
+def test_a_put_back_motion_fault_flags_the_item_and_raises(setup):
+    cycle, cell = setup(poses=[NEAR], box_for=no_free_box)
+    stop_at_lift(cycle, cell)
+    descents = []
+
+    def fault_on_the_way_down(name):
+        if name == "lift" and cycle.machine.state is State.EXECUTE:
+            cycle.machine.command("stop")
+        if name == "descend":
+            descents.append(name)
+            if len(descents) == 2:
+                raise DeviceFaultError("drive E1 following error", device="servo")
+
+    cell.on_call = fault_on_the_way_down
+    with pytest.raises(DeviceFaultError, match="E1 following error"):
+        cycle.run_item(cycle.wait_arrival("shirt-1").item_id)
+    record = cycle.ledger.item("shirt-1")
+    assert record.state is I.NEEDS_ATTENTION and record.attention_step == "put_back"
+    assert "put_back failed: servo: drive E1 following error" in record.attention_reason
+
+
+def test_in_execute_a_refused_carry_still_flags_the_item_and_raises(setup):
+    cycle, cell = setup(poses=[NEAR], refuse_boxes={"box-shirt-1"})
+    with pytest.raises(SafetyRangeError, match="out of reach"):
+        cycle.run_item(cycle.wait_arrival("shirt-1").item_id)
+    record = cycle.ledger.item("shirt-1")
+    assert record.state is I.NEEDS_ATTENTION and record.attention_step == "place"
+    assert "descend" not in after(cell.names(), "lift")  # no put-back outside a controlled stop
