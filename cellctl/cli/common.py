@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import sys
+from collections.abc import Iterable
 from typing import Any
 
 import typer
@@ -71,6 +72,18 @@ def parse_floats(text: str, count: int | None, name: str) -> list[float]:
     if count is not None and len(values) != count:
         raise typer.BadParameter(f"{name}: expected {count} comma-separated numbers, got {len(values)}")
     return values
+
+
+def folding_table(title: str, columns: Iterable[str], *, justify: str = "left") -> Any:
+    """A rich table whose every column folds (wraps) at any width: a long id, state or
+    box is never cut with "…" (a pipe or a log gets 80 columns).  Rich is imported here,
+    on use, as the CLI modules do."""
+    from rich.table import Table
+
+    table = Table(title=title)
+    for column in columns:
+        table.add_column(column, overflow="fold", justify=justify)
+    return table
 
 
 def emit_json(obj: Any) -> None:

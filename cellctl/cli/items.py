@@ -23,7 +23,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from cellctl.cli.common import console, emit_json
+from cellctl.cli.common import console, emit_json, folding_table
 
 # The control API's bound on one items request (cellctl.daemon.protocol.ItemsRequest).
 MAX_DAEMON_ITEMS = 10_000
@@ -86,10 +86,8 @@ def _from_daemon(socket: str | None, wanted: set[str] | None, limit: int | None)
 
 
 def _table(records: list[dict[str, Any]], source: str) -> Table:
-    table = Table(title=escape(f"{len(records)} item(s) from {source}"))
-    # Every column folds (wraps) at any width: an id or a state is never cut with "…".
-    for column in ("id", "state", "box", "x,y,z mm / θ°", "fitness", "arrived", "updated", "step"):
-        table.add_column(column, overflow="fold")
+    table = folding_table(escape(f"{len(records)} item(s) from {source}"),
+                          ("id", "state", "box", "x,y,z mm / θ°", "fitness", "arrived", "updated", "step"))
     for r in records:
         pose = r.get("pose")
         where = (f"{pose['x_mm']:.1f},{pose['y_mm']:.1f},{pose['z_mm']:.1f} / {pose['theta_deg']:.1f}"

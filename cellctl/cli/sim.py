@@ -84,7 +84,6 @@ def run(
         raise ConfigError(f"{config}: file not found")
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-    from rich.table import Table
 
     options = load_object(RUN_OPTIONS)(config=config, items=items, seed=seed, speed=speed, lux=lux, out=out,
                                        wrong_items=wrong_items)
@@ -101,9 +100,26 @@ def run(
 
         report = run_simulation(options, progress=progress)
     summary = report.summary()
-    table = Table(title=f"sim run: {items} items, {summary['lux']:.0f} lx, K = {speed:g} (pick = world frame, pad centre)")
-    for column in ("#", "cloth", "ledger", "box", "plant", "recognized x, y, θ", "truth x, y, turn", "err mm", "err °", "cycle s (plant)"):
-        table.add_column(column, justify="right")
+    console.print(_run_table(report, summary, items, speed))
+    console.print(f"placed correctly {summary['placed_correctly']}/{summary['items']}, rejected {summary['rejected']}, "
+                  f"lost {summary['lost']}, duplicated {summary['duplicated']}; max pick error "
+                  f"{summary['max_pick_error_mm']} mm / {summary['max_pick_theta_error_deg']} deg; "
+                  f"{summary['items_per_hour_plant']} items/h (plant); ledger {summary['ledger']}")
+    if report.error:
+        console.print(f"[red]{report.error}[/red]")
+    if json_out:
+        emit_json(summary)
+    raise typer.Exit(0 if summary["all_where_they_belong"] else 1)
+
+
+def _run_table(report, summary: dict, items: int, speed: float):
+    """One row per item; cells wrap at the console's width (80 columns in a pipe), never cut."""
+    from cellctl.cli.common import folding_table
+
+    table = folding_table(
+        f"sim run: {items} items, {summary['lux']:.0f} lx, K = {speed:g} (pick = world frame, pad centre)",
+        ("#", "cloth", "ledger", "box", "plant", "recognized x, y, θ", "truth x, y, turn", "err mm", "err °",
+         "cycle s (plant)"), justify="right")
     for i in report.items:
         plant = f"{i.plant_state}" + (f" {i.plant_box + 1:02d}" if i.plant_box is not None else "")
         mark = "" if i.ok else "[red]✗[/red] "
@@ -115,16 +131,7 @@ def run(
             f"{i.pick_theta_error_deg:+.1f}" if i.pick_theta_error_deg is not None else "-",
             f"{i.cycle_time_plant_s:.1f}" if i.cycle_time_plant_s is not None else "-",
         )
-    console.print(table)
-    console.print(f"placed correctly {summary['placed_correctly']}/{summary['items']}, rejected {summary['rejected']}, "
-                  f"lost {summary['lost']}, duplicated {summary['duplicated']}; max pick error "
-                  f"{summary['max_pick_error_mm']} mm / {summary['max_pick_theta_error_deg']} deg; "
-                  f"{summary['items_per_hour_plant']} items/h (plant); ledger {summary['ledger']}")
-    if report.error:
-        console.print(f"[red]{report.error}[/red]")
-    if json_out:
-        emit_json(summary)
-    raise typer.Exit(0 if summary["all_where_they_belong"] else 1)
+    return table
 
 
 @sim_app.command("soak")
