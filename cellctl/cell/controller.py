@@ -56,7 +56,7 @@ from typing import Any, Callable
 
 from cellctl.cell.devices import CellDevices
 from cellctl.cell.manual import Done, DryRunMotion, LinkMotion, ManualMotion
-from cellctl.cell.settings import BoxAssigner, cycle_settings
+from cellctl.cell.settings import BoxAssigner, box_assigner, cycle_settings
 from cellctl.config.cell import CellConfig
 from cellctl.config.taught import load_postures, site_path
 from cellctl.errors import KNOWN_ERRORS, CellError, ConfigError, SupervisorError
@@ -372,8 +372,7 @@ class CellController:
         self.vision = vision = RetryingVision(calibration, background, self.photo_dir, seed=self.seed,
                                               belt_direction_px=cycle_config.belt_direction_in_model_image)
         book = self.book
-        self.boxes = BoxAssigner([b.name for b in cycle_config.boxes], cycle_config.orders,
-                                 taken=self.ledger.boxes_in_use())
+        self.boxes = box_assigner(cycle_config, taken=self.ledger.boxes_in_use())
         self.cycle = TimedPickCycle(
             ledger=self.ledger, machine=self.machine,
             belt=Timed(FeedingBelt(d.conveyor, cycle_config.belt_speed_mm_s), "belt", book),

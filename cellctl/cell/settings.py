@@ -55,7 +55,14 @@ def cycle_settings(cycle: CycleConfig, *, grab_timeout_s: float = 5.0,
         vacuum_timeout_s=cycle.vacuum_timeout_s,
         release_timeout_s=cycle.release_timeout_s,
         blow_off_s=cycle.blow_off_s,
+        put_back_station=cycle.put_back_station,
     )
+
+
+def box_assigner(cycle: CycleConfig, taken: Iterable[str] = ()) -> "BoxAssigner":
+    """The boxes items are given: every one of ``cycle.boxes`` but the put-back station."""
+    return BoxAssigner([box.name for box in cycle.boxes if box.name != cycle.put_back_station], cycle.orders,
+                       taken=taken)
 
 
 class BoxAssigner:

@@ -90,6 +90,21 @@ class CycleConfig(BaseModel):
     # belt carries it past the belt-end photo-eye into the reject bin.
     # item id -> box name; items without an entry take the next free box in order.
     orders: dict[str, str] = Field(default_factory=dict)
+    # One of boxes kept as the put-back station, never given to an item: at a controlled
+    # stop, a held item that cannot go into its box, and whose spot on the belt has moved
+    # on, goes there (rejected).  null: none (such an item is flagged and the cell aborts).
+    put_back_station: str | None = None
+
+    @model_validator(mode="after")
+    def _put_back_station_is_a_box(self) -> "CycleConfig":
+        station = self.put_back_station
+        if station is not None:
+            names = [box.name for box in self.boxes]
+            if station not in names:
+                raise ValueError(f"put_back_station: {station!r} is not one of boxes ({', '.join(names) or 'none'})")
+            if station in self.orders.values():
+                raise ValueError(f"put_back_station: {station!r} is an order's box; keep it for put-backs")
+        return self
 
     @field_validator("belt_direction_in_model_image")
     @classmethod
