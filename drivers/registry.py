@@ -36,6 +36,7 @@ BACKENDS: dict[str, dict[str, str]] = {
     "servo": {
         "canopen": "drivers.servo.canopen_link:CanopenServoLink",
         "sim": "drivers.servo.canopen_link:CanopenServoLink",
+        "streamer": "drivers.servo.streamer.client:StreamerServoLink",
     },
     "camera": {
         "opencv": "drivers.camera.opencv:OpenCVCamera",
@@ -49,6 +50,7 @@ EXTRAS: dict[str, str] = {
     "serial": "modbus",
     "can": "can",
     "canopen": "can",
+    "ruckig": "can",
     "skimage": "sim",
     "prometheus_client": "metrics",
 }

@@ -35,6 +35,7 @@ from cellctl.errors import MotionError, ProtocolError, SafetyRangeError
 from cellctl.kinematics.ik import Pa10Kinematics
 from cellctl.kinematics.rotations import rot_z
 from cellctl.logs import get_logger
+from cellctl.motion.streaming import start_stream
 from cellctl.motion.trajectory import JointTrajectory, plan_joint_move, plan_line_move
 from cellctl.motion.workspace import Workspace
 from cellctl.supervisor.cycle import Pose
@@ -404,7 +405,7 @@ class MotionArm:
             return trajectory.sample(clock["tau"])
 
         speed = max(1e-6, float(getattr(self.link.clock, "speed", 1.0)))
-        self._link_call(self.link.start_stream, source)
+        self._link_call(start_stream, self.link, source)
         try:
             finished = self.link.wait_stream(3 * duration_s / speed + 10.0)
         finally:

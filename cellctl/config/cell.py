@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator, model_validator
 
@@ -85,6 +85,12 @@ class CycleConfig(BaseModel):
     home_joints_deg: tuple[float, float, float, float, float, float, float] | None = None
     # Fraction of the joints' speed limits for those moves (accelerations by its square).
     home_speed_fraction: Annotated[float, Field(gt=0, le=1)] = 0.2
+    # Where the recognition runs: "worker", a process of its own started at connect
+    # (the GA never holds the daemon's GIL against the interlock loop and the API),
+    # or "in_process", the cycle's thread (unit tests, debugging).
+    recognition: Literal["worker", "in_process"] = "worker"
+    # A recognition not answered within this (real s) fails; the worker is replaced.
+    recognition_timeout_s: Annotated[float, Field(gt=0, le=600)] = 60.0
     boxes: list[BoxConfig] = Field(default_factory=list)
     # The reject lane is the belt's end: a rejected item is not picked, the
     # belt carries it past the belt-end photo-eye into the reject bin.
@@ -182,8 +188,8 @@ def load_cell_config(path: str | Path, *, check_files: bool = True) -> CellConfi
     arm = config.arm_config()
     if "joints" in config.servo.model_fields_set:
         check_servo_joints(config.servo, arm, source=str(path), arm_source=config.arm_source)
-    else:
-        config.servo = servo_joints_from_arm(config.servo, arm, source=str(path), arm_source=config.arm_source)
+    # Equal where the file gave them (checked above); the rest (acceleration and jerk) from the arm.
+    config.servo = servo_joints_from_arm(config.servo, arm, source=str(path), arm_source=config.arm_source)
     if check_files:
         config.camera_calibration()
         _check_one_hand_frame(arm, config.cameras, source=str(path))

@@ -1,8 +1,9 @@
 """The servo link's joint ranges and speeds, from the arm: one value, one place.
 
 The arm file (``config/arm.yaml``, :class:`~cellctl.kinematics.config.ArmConfig`)
-holds each joint's range (``min_deg``, ``max_deg``) and rated speed
-(``speed_max_rad_s``); the trajectories are planned within them.  The servo
+holds each joint's range (``min_deg``, ``max_deg``), rated speed
+(``speed_max_rad_s``), acceleration and jerk; the trajectories are planned
+within them, and the servo streamer's stop stays within them.  The servo
 link checks every commanded sample against its own copy (``min_rad``,
 ``max_rad``, ``max_velocity_rad_s`` of :class:`drivers.servo.config.DriveJointConfig`:
 drivers stand alone and cannot read the arm).  When the cell config is loaded
@@ -53,9 +54,15 @@ def check_servo_joints(servo: ServoConfig, arm: ArmConfig, *, source: str, arm_s
             ("max_rad", drive.max_rad, "max_deg", joint.max_deg, math.radians(joint.max_deg)),
             ("max_velocity_rad_s", drive.max_velocity_rad_s, "speed_max_rad_s", joint.speed_max_rad_s,
              joint.speed_max_rad_s),
+            ("max_acceleration_rad_s2", drive.max_acceleration_rad_s2, "acceleration_max_rad_s2",
+             joint.acceleration_max_rad_s2, joint.acceleration_max_rad_s2),
+            ("max_jerk_rad_s3", drive.max_jerk_rad_s3, "jerk_max_rad_s3", joint.jerk_max_rad_s3, joint.jerk_max_rad_s3),
         ):
+            if servo_key in ("max_acceleration_rad_s2", "max_jerk_rad_s3") and servo_key not in drive.model_fields_set:
+                continue  # left out of the servo section: taken from the arm at load (servo_joints_from_arm)
             if abs(value - arm_rad) > TOLERANCE_RAD:
-                unit = "rad/s" if arm_key == "speed_max_rad_s" else "rad"
+                unit = {"speed_max_rad_s": "rad/s", "acceleration_max_rad_s2": "rad/s²",
+                        "jerk_max_rad_s3": "rad/s³"}.get(arm_key, "rad")
                 raise ConfigError(
                     f"{source}: servo.joints {drive.name}: {servo_key} {value:.9g} disagrees with {arm_source} "
                     f"joint {joint.name}: {arm_key} {arm_value:g} = {arm_rad:.9f} {unit}; make them equal, "
@@ -69,7 +76,8 @@ def servo_joints_from_arm(servo: ServoConfig, arm: ArmConfig, *, source: str = "
     encoder counts and gear ratios stay the servo section's)."""
     joints = [
         {**drive.model_dump(), "min_rad": math.radians(joint.min_deg), "max_rad": math.radians(joint.max_deg),
-         "max_velocity_rad_s": joint.speed_max_rad_s}
+         "max_velocity_rad_s": joint.speed_max_rad_s, "max_acceleration_rad_s2": joint.acceleration_max_rad_s2,
+         "max_jerk_rad_s3": joint.jerk_max_rad_s3}
         for drive, joint in _pairs(servo, arm, source=source, arm_source=arm_source)
     ]
     return ServoConfig.model_validate({**servo.model_dump(), "joints": joints})

@@ -31,7 +31,7 @@ import numpy as np
 from cellctl.errors import MotionError, SafetyRangeError, SupervisorError
 from cellctl.kinematics.fk import DHChain
 from cellctl.logs import get_logger
-from cellctl.motion.streaming import MAX_ADVANCE_PERIODS, MotionExecutor
+from cellctl.motion.streaming import MAX_ADVANCE_PERIODS, MotionExecutor, start_stream, stream_failure
 from cellctl.motion.trajectory import plan_joint_move, plan_line_move
 
 LOOKAHEAD_S = 0.3
@@ -239,7 +239,7 @@ class Jogger:
         self.stop_reason = ""
         self.limit_note = ""
         jog = _ContinuousJog(self, self.link.positions_rad(), self._homed())
-        self.link.start_stream(jog)
+        start_stream(self.link, jog, following_error_max_rad=self.arm.following_error_max_rad, interactive=True)
         self._jog = jog
         return jog
 
@@ -290,7 +290,7 @@ class Jogger:
             raise MotionError(f"jog did not come to rest within {timeout_s} s")
         self._jog = None
         if self.link.stream_error is not None:
-            raise MotionError(f"jog aborted: {self.link.stream_error}") from self.link.stream_error
+            raise MotionError(f"jog aborted: {stream_failure(self.link.stream_error)}") from self.link.stream_error
 
     @property
     def jogging(self) -> bool:

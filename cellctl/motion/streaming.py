@@ -12,7 +12,14 @@ drives quick-stop.  :meth:`MotionHandle.stop` ends a motion under control:
 the source switches to a jerk-limited stop trajectory from the current
 velocity (:func:`~cellctl.motion.trajectory.plan_stop`).
 
-The source runs in the link's cycle thread (``source(cycle_index, t_s)``);
+On a link that plays its streams ahead of time (``link.lookahead``: the
+servo streamer process, :mod:`drivers.servo.streamer`) the source is called
+ahead of the motion in this process, so the following error is supervised
+by the streamer itself (the bound is handed over with the stream) and
+:meth:`MotionHandle.stop` asks the streamer for its jerk-limited stop from
+the state it is in (:func:`start_stream` chooses).
+
+Otherwise the source runs in the link's cycle thread (``source(cycle_index, t_s)``);
 it samples the trajectory at the link clock's time (so a plant clock K×
 faster than real time is followed), except that one cycle never advances it
 by more than 1.5 servo periods: a late cycle stretches the motion instead of
@@ -41,6 +48,27 @@ class FollowingError(MotionError):
     """|commanded − actual| exceeded its bound; the drives were quick-stopped."""
 
 
+def plays_ahead(link) -> bool:
+    """Whether ``link`` calls stream sources ahead of the motion (the servo streamer)."""
+    return bool(getattr(link, "lookahead", False))
+
+
+def start_stream(link, source, *, following_error_max_rad=None, interactive: bool = False) -> None:
+    """``link.start_stream(source)``, telling a link that plays ahead the following-error
+    bound it must supervise and whether the stream is interactive (a jog: a short look-ahead)."""
+    if plays_ahead(link):
+        link.start_stream(source, following_error_max_rad=following_error_max_rad, interactive=interactive)
+    else:
+        link.start_stream(source)
+
+
+def stream_failure(error: Exception) -> MotionError:
+    """The link's stream error in the motion layer's words (a following error stays one)."""
+    if type(error).__name__ == "FollowingErrorFault":  # the streamer's check (drivers.servo.streamer.playback)
+        return FollowingError(str(error))
+    return MotionError(f"motion aborted: {error}")
+
+
 @dataclass
 class StreamStats:
     cycles: int = 0
@@ -64,6 +92,7 @@ class _TrajectorySource:
         self.tau = 0.0
         self.sent: deque = deque(maxlen=2)
         self.failure: FollowingError | None = None
+        self.supervise = not plays_ahead(executor.link)  # else the streamer checks the following error
 
     def __call__(self, cycle_index: int, t_s: float):
         link = self.executor.link
@@ -78,6 +107,24 @@ class _TrajectorySource:
             self.stats.stretched_s += elapsed - step
         self.last_t = t_s
         t_s = self.tau
+        if self.supervise:
+            self._check_following_error(cycle_index, t_s)
+        if self.stop_requested.is_set() and self.stop_trajectory is None:
+            k = min(self.trajectory.count - 1, int(t_s / self.trajectory.period_s))
+            self.stop_trajectory = plan_stop(self.arm, *self.trajectory.state_at(k))
+            self.stop_t0 = k * self.trajectory.period_s
+            self.stats.stopped_early = True
+        if self.stop_trajectory is not None:
+            tau = t_s - self.stop_t0
+            if tau > self.stop_trajectory.duration_s + self.trajectory.period_s:
+                raise StopIteration
+            return self._sent(self.stop_trajectory.sample(tau))
+        if t_s > self.trajectory.duration_s + self.trajectory.period_s:
+            raise StopIteration
+        return self._sent(self.trajectory.sample(t_s))
+
+    def _check_following_error(self, cycle_index: int, t_s: float) -> None:
+        link = self.executor.link
         # Following error = position demand − position actual (CiA 402 0x60F4).
         # The actual position came with the TPDO of the last SYNC; the demand
         # in force then is the target that SYNC applied, i.e. the setpoint
@@ -95,19 +142,6 @@ class _TrajectorySource:
             )
             link.request_quick_stop()  # at once, from the cycle thread (it cannot wait here for the confirmation)
             raise self.failure
-        if self.stop_requested.is_set() and self.stop_trajectory is None:
-            k = min(self.trajectory.count - 1, int(t_s / self.trajectory.period_s))
-            self.stop_trajectory = plan_stop(self.arm, *self.trajectory.state_at(k))
-            self.stop_t0 = k * self.trajectory.period_s
-            self.stats.stopped_early = True
-        if self.stop_trajectory is not None:
-            tau = t_s - self.stop_t0
-            if tau > self.stop_trajectory.duration_s + self.trajectory.period_s:
-                raise StopIteration
-            return self._sent(self.stop_trajectory.sample(tau))
-        if t_s > self.trajectory.duration_s + self.trajectory.period_s:
-            raise StopIteration
-        return self._sent(self.trajectory.sample(t_s))
 
     def _sent(self, setpoint: np.ndarray) -> np.ndarray:
         self.sent.append(setpoint)
@@ -128,6 +162,9 @@ class MotionHandle:
     def stop(self) -> None:
         """Decelerate under control (within the limits) and end the motion."""
         self._source.stop_requested.set()
+        if plays_ahead(self._executor.link):
+            self._source.stats.stopped_early = True
+            self._executor.link.decelerate_stream()
 
     def wait(self, timeout_s: float) -> StreamStats:
         """Block until the motion ends; raise what stopped it (FollowingError, a drive fault)."""
@@ -141,7 +178,7 @@ class MotionHandle:
             raise self._source.failure
         error = link.stream_error
         if error is not None:
-            raise MotionError(f"motion aborted: {error}") from error
+            raise stream_failure(error) from error
         return self._source.stats
 
 
@@ -183,7 +220,7 @@ class MotionExecutor:
     def start(self, trajectory: JointTrajectory) -> MotionHandle:
         self.check(trajectory)
         source = _TrajectorySource(self, trajectory)
-        self.link.start_stream(source)
+        start_stream(self.link, source, following_error_max_rad=self.arm.following_error_max_rad)
         self.log.info("motion started", kind=trajectory.kind, duration_s=round(trajectory.duration_s, 3))
         return MotionHandle(self, source)
 

@@ -39,6 +39,9 @@ class DriveJointConfig(BaseModel):
     min_rad: float
     max_rad: float
     max_velocity_rad_s: float = Field(gt=0)
+    # The streamer's jerk-limited stop (drivers.servo.streamer.stopping) stays within these.
+    max_acceleration_rad_s2: float = Field(4.0, gt=0)
+    max_jerk_rad_s3: float = Field(40.0, gt=0)
 
     @model_validator(mode="after")
     def _range(self) -> "DriveJointConfig":
@@ -70,12 +73,41 @@ _DEFAULT_JOINTS = [
 ]
 
 
+class StreamerConfig(BaseModel):
+    """The servo streamer process (:mod:`drivers.servo.streamer`), used with ``backend: streamer``.
+
+    The owner (the daemon) and the streamer read this same section: the
+    streamer opens the bus with ``bus_backend`` and the rest of the servo
+    section; the owner finds it at ``socket``.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    socket: str = "/run/cellctl-streamer/servo.sock"
+    bus_backend: Literal["canopen"] = "canopen"
+    # The owner starts the streamer itself when none answers at `socket`, and
+    # ends it at close (simulation, tests).  On a cell PC the streamer is its
+    # own systemd unit (systemd/cellctl-streamer.service) and this stays off.
+    spawn: bool = False
+    # Real seconds of setpoints the owner keeps written ahead of the stream:
+    # the longest stall of the owner that the motion rides through.
+    lookahead_s: float = Field(0.5, gt=0, le=5.0)
+    # The owner's interactive streams (jogging): a short look-ahead, so that a
+    # released deadman reaches the arm quickly; a stall stops the jog.
+    interactive_lookahead_s: float = Field(0.06, gt=0, le=1.0)
+    ring_seconds: float = Field(8.0, gt=0, le=60.0)  # ring capacity, in plant seconds of samples
+    orphan_hold_s: float = Field(30.0, gt=0)  # without an owner this long: drives disabled (brakes)
+    realtime_priority: int = Field(0, ge=0, le=99)  # SCHED_FIFO priority; 0: the default scheduler
+    lock_memory: bool = True  # mlockall(), where RLIMIT_MEMLOCK allows it
+    attach_timeout_s: float = Field(20.0, gt=0)  # the owner waits this long for the streamer's socket
+
+
 class ServoConfig(BaseModel):
     """Bus, timing and joints of the servo link.  Times in seconds."""
 
     model_config = ConfigDict(extra="forbid")
 
-    backend: Literal["canopen", "sim"] = "canopen"
+    backend: Literal["canopen", "sim", "streamer"] = "canopen"
     interface: Literal["virtual", "slcan", "socketcan"] = "virtual"
     channel: str = "cellctl-servo"
     bitrate: int = 1_000_000
@@ -101,6 +133,7 @@ class ServoConfig(BaseModel):
     quick_stop_confirm_s: float = Field(0.25, gt=0, le=5)
     following_error_window_rad: float = Field(0.05, gt=0)  # 0x6065
     joints: list[DriveJointConfig] = Field(default_factory=lambda: [DriveJointConfig(**j) for j in _DEFAULT_JOINTS])
+    streamer: StreamerConfig = Field(default_factory=StreamerConfig)
 
     @model_validator(mode="after")
     def _check(self) -> "ServoConfig":

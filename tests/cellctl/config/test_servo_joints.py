@@ -35,7 +35,8 @@ def _cell(tmp_path, *, servo_joints=None, arm=None) -> dict:
 
 
 def _shipped_servo_joints() -> list[dict]:
-    return [joint.model_dump() for joint in ServoConfig().joints]
+    # Ranges and speeds only: acceleration and jerk left to the arm file.
+    return [joint.model_dump(exclude={"max_acceleration_rad_s2", "max_jerk_rad_s3"}) for joint in ServoConfig().joints]
 
 
 def test_servo_limits_that_disagree_with_the_arm_file_fail_to_load_naming_the_joint(tmp_path):

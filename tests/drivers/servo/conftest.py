@@ -1,7 +1,14 @@
-"""A plant, the simulated drives and a connected link, per backend."""
+"""A plant, the simulated drives and a connected link, per backend.
+
+Backends: the CANopen link on python-can's virtual bus and on SLCAN over a
+pty (both in this process), and the servo streamer process
+(``backend: streamer``, spawned by the link) on SLCAN over a pty.
+"""
 
 from __future__ import annotations
 
+import shutil
+import tempfile
 import time
 import uuid
 from dataclasses import dataclass
@@ -10,6 +17,7 @@ import pytest
 
 from drivers.servo.canopen_link import CanopenServoLink
 from drivers.servo.config import ServoConfig
+from drivers.servo.streamer.client import StreamerServoLink
 from sim_backends.canopen import SimService, start_servo_nodes
 from sim_backends.plant import Plant
 from sim_backends.plant.arm import Arm
@@ -18,15 +26,16 @@ from sim_backends.plant.arm import Arm
 # period because python-can's slcan reader takes the bytes one at a time.
 TEST_TIMING = dict(master_heartbeat_s=0.05, drive_heartbeat_s=0.05, heartbeat_timeout_s=0.5,
                    reconnect_interval_s=0.1, connect_timeout_s=8.0, sdo_timeout_s=2.0)
-PERIOD_S = {"virtual": 0.004, "slcan": 0.01}
+PERIOD_S = {"virtual": 0.004, "slcan": 0.01, "streamer": 0.01}
 
 
 @dataclass
 class Rig:
     plant: Plant
     service: SimService
-    link: CanopenServoLink
+    link: CanopenServoLink | StreamerServoLink
     transport: str
+    folder: str | None = None  # the streamer's socket folder
 
     @property
     def period_s(self) -> float:
@@ -52,18 +61,25 @@ def make_rig(transport: str, arm: Arm | None = None, **overrides) -> Rig:
     if arm is not None:
         plant.add("arm", arm)
     plant.start()
-    service = start_servo_nodes(plant, config, transport=transport)
-    link = CanopenServoLink(ServoConfig.from_url(service.url, **config.model_dump(exclude={"interface", "channel"})))
-    return Rig(plant, service, link, transport)
+    service = start_servo_nodes(plant, config, transport="slcan" if transport == "streamer" else transport)
+    settings = config.model_dump(exclude={"interface", "channel"})
+    if transport != "streamer":
+        return Rig(plant, service, CanopenServoLink(ServoConfig.from_url(service.url, **settings)), transport)
+    folder = tempfile.mkdtemp(prefix="cellctl-streamer-")
+    settings.update(backend="streamer", streamer={"socket": f"{folder}/servo.sock", "spawn": True,
+                                                  "lock_memory": False})
+    return Rig(plant, service, StreamerServoLink(ServoConfig.from_url(service.url, **settings)), transport, folder)
 
 
 def close_rig(rig: Rig) -> None:
     rig.link.close()
     rig.service.close()
     rig.plant.stop()
+    if rig.folder is not None:
+        shutil.rmtree(rig.folder, ignore_errors=True)
 
 
-@pytest.fixture(params=["virtual", "slcan"])
+@pytest.fixture(params=["virtual", "slcan", "streamer"])
 def rig(request):
     """Connected link over each transport (the contract suite's parameter)."""
     marker = request.node.get_closest_marker("arm")

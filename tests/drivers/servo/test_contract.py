@@ -82,6 +82,8 @@ def test_none_holds_the_last_setpoint(rig):
     link.start_stream(source)
     rig.wait_for(lambda: len(calls) > 30, what="30 cycles")
     target = start + step * 10
+    if getattr(link, "lookahead", False):  # the source runs ahead of the cycle: let the stream catch up
+        rig.wait_for(lambda: np.allclose(link.setpoints_rad(), target, atol=1e-5), what="the 10th setpoint played")
     assert np.allclose(link.setpoints_rad(), target, atol=1e-5)
     rig.wait_for(lambda: abs(_true_positions(rig)[0] - target[0]) < 1e-4, what="S1 at target")
     assert link.stream_running and link.stream_error is None
