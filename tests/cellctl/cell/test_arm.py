@@ -191,3 +191,23 @@ def test_the_observation_posture_is_the_taught_one_not_where_the_arm_stands():
     taught = MotionArm(None, kin, CycleConfig(boxes=RACK, observation_joints_deg=flipped)).observation_joints()
     assert np.allclose(np.degrees(taught), flipped, atol=1.0)
     assert np.allclose(kin.tool_pose(taught, "hand"), kin.tool_pose(default, "hand"), atol=1e-3)
+
+
+def test_a_put_back_after_a_refused_carry_sets_the_pads_down_on_the_pick_spot(rig):
+    # The cycle's put-back at a controlled stop: the carry refused (nothing moved), then
+    # approach_and_descend once more with the item in the pads, and the lift.
+    plant, arm = rig
+    arm.move_to_observation()
+    pose = Pose(-8.0, 5.0, 685.0, 4.0, 0.9, True)
+    arm.check_pick(pose)
+    arm.approach_and_descend(pose)
+    picked_at = plant_pad_centre(plant)
+    arm.lift()
+    lifted = plant_pad_centre(plant)
+    with pytest.raises(MotionError, match="box 'box-99' is not in cycle.boxes"):
+        arm.move_to_box("box-99")
+    assert np.allclose(plant_pad_centre(plant), lifted, atol=0.5)
+    arm.approach_and_descend(pose)
+    assert np.allclose(plant_pad_centre(plant), picked_at, atol=1.5)
+    arm.lift()
+    assert np.allclose(plant_pad_centre(plant), lifted, atol=1.5)
