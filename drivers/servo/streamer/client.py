@@ -326,6 +326,10 @@ class StreamerServoLink:
         if block is None:
             raise NotConnectedError("not attached to the servo streamer", device=self.device)
         self._stop_feeder()
+        # A stream of the previous owner (killed mid-motion) may still be braking: let it end.
+        deadline = time.monotonic() + 3.0
+        while block.header[shared.H_RUNNING_GEN] != 0 and time.monotonic() < deadline:
+            time.sleep(0.005)
         self._gen = max(self._gen, int(block.header[shared.H_WRITE_GEN])) + 1
         gen = self._gen
         speed = float(getattr(self.clock, "speed", 1.0) or 1.0)
