@@ -13,6 +13,11 @@ Two processes, each on the real protocols, as on a cell PC:
    socket, ledger, audit log and log file under the state folder
    (:class:`sim_backends.harness.processes.DaemonProcess`).
 
+The cameras file is copied into the state folder (``cellctl calibrate run`` installs
+its result there, never in the configuration it came from); ``--camera-error``
+(``sim.camera_error``, :mod:`sim_backends.scene.camera_error`) makes the simulated
+cameras differ from it as an uncalibrated cell's do.
+
 Once the daemon answers ``status``, ONE JSON line goes to stdout (and
 ``up.json`` into the state folder): ``socket``, ``ledger``, ``conveyor``,
 ``io``, ``servo``, ``cameras`` (the device URLs), ``state_dir``, ``config``
@@ -64,7 +69,7 @@ from urllib.parse import urlsplit, urlunsplit
 
 from cellctl.errors import CellError, ConfigError, SupervisorError
 from cellctl.logs import get_logger
-from sim_backends.harness.configs import daemon_config, run_config, set_camera_error
+from sim_backends.harness.configs import daemon_config, own_cameras_file, run_config
 from sim_backends.harness.feeder import CLOTHS, ENTRY_Y_MM, FEED_CLEAR_Y_MM
 from sim_backends.harness.processes import DaemonProcess, SimProcess
 from sim_backends.run import RunOptions
@@ -318,7 +323,7 @@ class UpCell:
         self.config_path = run_config(RunOptions(config=options.config, items=0, seed=options.seed + self.index,
                                                  speed=options.speed), self.folder)
         _adapt(self.config_path, options.speed)
-        set_camera_error(self.config_path, options.camera_error)
+        own_cameras_file(self.config_path, self.folder, options.camera_error)
         data = load_yaml(self.config_path)
         self.sections = plant_sections_for(data, options, self.name, self.index)
         # The simulator's copy has no plant sections (it connects to no broker); the

@@ -55,6 +55,38 @@ def outline_in_image(K: np.ndarray, dist: np.ndarray, image_size, T_cam_board: n
                 and np.all(uv[:, 1] <= height - 1 - margin_px))
 
 
+def board_lying_face_up(board: BoardConfig, centre_xyz_mm, yaw_deg: float = 0.0) -> np.ndarray:
+    """T_base_board of the board lying face up (z_B down into the belt), its centre at
+    ``centre_xyz_mm`` (base frame) and x_B turned ``yaw_deg`` from base x about base z.
+
+    >>> board = BoardConfig(type="charuco", squares_x=7, squares_y=5, square_mm=40.0, marker_mm=30.0,
+    ...                     dictionary="DICT_5X5_100")
+    >>> T = board_lying_face_up(board, (-700.0, 0.0, -180.0))
+    >>> transform_points(T, [[140.0, 100.0, 0.0]]).round(6).tolist(), T[:3, 2].tolist()
+    ([[-700.0, 0.0, -180.0]], [0.0, 0.0, -1.0])
+    """
+    c, s = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
+    T = np.eye(4)
+    T[:3, :3] = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ np.diag([1.0, -1.0, -1.0])
+    half = 0.5 * board.square_mm * np.array([board.squares_x, board.squares_y, 0.0])
+    T[:3, 3] = np.asarray(centre_xyz_mm, np.float64) - T[:3, :3] @ half
+    return T
+
+
+def spread_evenly(items: list, count: int) -> list:
+    """``count`` of ``items`` spread evenly over the list, the first and the last included
+    (all of them when there are no more than ``count``).
+
+    >>> spread_evenly(list(range(10)), 4)
+    [0, 3, 6, 9]
+    """
+    if count >= len(items):
+        return list(items)
+    if count <= 1:
+        return list(items[:count])
+    return [items[int(round(i * (len(items) - 1) / (count - 1)))] for i in range(count)]
+
+
 @dataclass(frozen=True)
 class PlannedPose:
     T_base_hand: np.ndarray

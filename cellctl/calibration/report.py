@@ -133,3 +133,42 @@ def coverage_picture(cameras: list[tuple[str, tuple[int, int], list[BoardDetecti
     height = max(p.shape[0] for p in panels)
     padded = [cv2.copyMakeBorder(p, 0, height - p.shape[0], 0, 4, cv2.BORDER_CONSTANT, value=(0, 0, 0)) for p in panels]
     return np.hstack(padded)
+
+
+def camera_change(old, new) -> dict:
+    """What a new cameras.yaml changes in the hand cameras against ``old`` (both
+    :class:`~cellctl.config.cameras.CamerasConfig`): per camera fx, fy, cx, cy (old, new,
+    change; the focal lengths also in %), the pose on the hand (rotation ° and translation mm
+    of T_hand_cam_old⁻¹ · T_hand_cam_new), and the rig: the baseline and the right camera's
+    pose relative to the left.
+
+    >>> from cellctl.config.cameras import load_cameras
+    >>> cams = load_cameras("config/cameras.yaml")
+    >>> change = camera_change(cams, cams)
+    >>> change["left"]["fx"], change["rig"]["rotation_deg"]
+    ({'old': 820.0, 'new': 820.0, 'change': 0.0, 'change_pct': 0.0}, 0.0)
+    """
+    from cellctl.calibration.geometry import rotation_angle_deg
+
+    def pose_change(T_old: np.ndarray, T_new: np.ndarray) -> dict:
+        D = invert(T_old) @ T_new
+        return {"rotation_deg": round(rotation_angle_deg(D[:3, :3]), 4),
+                "translation_mm": round(float(np.linalg.norm(T_new[:3, 3] - T_old[:3, 3])), 4)}
+
+    out: dict = {}
+    for side in ("left", "right"):
+        a, b = getattr(old, side), getattr(new, side)
+        entry = {}
+        for name, (i, j) in (("fx", (0, 0)), ("fy", (1, 1)), ("cx", (0, 2)), ("cy", (1, 2))):
+            before, after = float(a.K_array[i, j]), float(b.K_array[i, j])
+            entry[name] = {"old": round(before, 4), "new": round(after, 4), "change": round(after - before, 4)}
+            if name in ("fx", "fy"):
+                entry[name]["change_pct"] = round(100.0 * (after / before - 1.0), 4)
+        entry["T_hand_cam"] = pose_change(a.T_hand_cam_array, b.T_hand_cam_array)
+        out[side] = entry
+    rig_old = invert(old.left.T_hand_cam_array) @ old.right.T_hand_cam_array
+    rig_new = invert(new.left.T_hand_cam_array) @ new.right.T_hand_cam_array
+    out["rig"] = {**pose_change(rig_old, rig_new),
+                  "baseline_mm": {"old": round(float(np.linalg.norm(rig_old[:3, 3])), 4),
+                                  "new": round(float(np.linalg.norm(rig_new[:3, 3])), 4)}}
+    return out

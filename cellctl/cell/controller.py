@@ -287,6 +287,8 @@ class CellController:
         #: The interlocks' safe stop (with devices): what of it is not confirmed.
         self.safe_stop: SafeStop | None = None
         self.motion: ManualMotion | None = DryRunMotion(self.joints) if devices is None else None
+        #: ``cellctl calibrate run`` (:class:`cellctl.cell.calibration_run.CalibrationRuns`), made at its first use.
+        self.calibration: Any = None
         #: The last transition that stopped, held or suspended the machine (for the attention list).
         self.last_stop: Transition | None = None
         self._cycle_error_seen: tuple[str, int] | None = None  # (error, items done when it came)
@@ -422,6 +424,8 @@ class CellController:
     def close(self) -> None:
         """Stop everything in reverse order; safe to call twice."""
         self.stop_cycle()
+        if self.calibration is not None:
+            self.calibration.close()
         if self.motion is not None:
             try:
                 self.motion.close()
@@ -639,6 +643,31 @@ class CellController:
         return {"posture": name, "site_file": str(path), "new": new.joints_deg,
                 "old": old.joints_deg if old is not None else None}
 
+    def calibrate_run(self, request: Any, done: Done) -> str:
+        """Start ``cellctl calibrate run`` (:mod:`cellctl.cell.calibration_run`); returns the run's id."""
+        return self._calibration_runs().start(request, done)
+
+    def calibration_status(self) -> dict[str, Any] | None:
+        """The last calibration run's progress and result (None: none since the start)."""
+        return self.calibration.status() if self.calibration is not None else None
+
+    def calibrate_install(self, run_id: str) -> dict[str, Any]:
+        """Install a finished run's cameras.yaml (the old file kept as a backup)."""
+        return self._calibration_runs().install(run_id)
+
+    def _calibration_runs(self) -> Any:
+        from cellctl.cell.calibration_run import CalibrationRuns
+
+        if self.calibration is None:
+            if not isinstance(self.motion, LinkMotion) or self.devices is None or self.devices.stereo is None:
+                raise SupervisorError("calibrate run needs the servo link and the hand cameras "
+                                      "(a cell started with cameras and servo)")
+            self.calibration = CalibrationRuns(
+                motion=self.motion, stereo=self.devices.stereo, kin=self.motion.kin, workspace=self.motion.workspace,
+                cameras_file=Path(self.config.resolve(self.config.cameras.calibration)),
+                runs_folder=self.photo_dir / "calibration", require_manual_motion=self.machine.require_manual_motion)
+        return self.calibration
+
     def motion_status(self) -> dict[str, Any]:
         """``homed``, ``joints_deg``, ``motion`` … of the manual-motion layer ({} without one)."""
         return self.motion.status() if self.motion is not None else {}
@@ -657,12 +686,18 @@ class CellController:
         return {"outputs": dict(self._output_table), "dry_run": True}
 
     def _manual(self, what: str) -> ManualMotion:
+        if self.calibration is not None and self.calibration.running:
+            raise SupervisorError(f"{what} refused while `cellctl calibrate run` moves the arm; "
+                                  "wait for it, or `cellctl abort`")
         if self.motion is None:
             raise SupervisorError(f"{what} refused: the servo link is not connected (the cell runs with --no-servo)")
         return self.motion
 
     def _refuse_during_manual_motion(self, what: str) -> None:
         """The cycle and a manual motion would both stream to the drives."""
+        if self.calibration is not None and self.calibration.running:
+            raise SupervisorError(f"{what} refused while `cellctl calibrate run` moves the arm; "
+                                  "wait for it, or `cellctl abort`")
         if self.motion is None:
             return
         activity = self.motion.status().get("motion", "idle")
@@ -858,6 +893,8 @@ class CellController:
             # cycle's own move of the item in the pads runs to its box, see _on_stopping).
             stop_motion = transition.to_state is State.ABORTING or (
                 transition.to_state is State.STOPPING and self.motion is not None and self.motion.active())
+            if self.calibration is not None:  # no further pose of a calibration run
+                self.calibration.stop(f"the machine went to {transition.to_state.title}")
             if stop_motion and self.motion is not None:
                 try:
                     self.motion.abort()

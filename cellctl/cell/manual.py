@@ -57,6 +57,8 @@ from cellctl.errors import KNOWN_ERRORS, InputError, MotionError, SupervisorErro
 from cellctl.logs import get_logger
 from cellctl.motion.homing import HomingSequencer
 from cellctl.motion.jog import Jogger
+from cellctl.motion.streaming import MotionExecutor
+from cellctl.motion.trajectory import plan_joint_move
 from cellctl.motion.workspace import Workspace
 
 log = get_logger("cell.manual")
@@ -218,6 +220,23 @@ class LinkMotion:
             self._aborted.clear()
             self._start_worker("moving", what, lambda: self.jogger.step_cartesian(
                 translation_mm, rotation_rad, frame=frame, timeout_s=STEP_TIMEOUT_S), done)
+
+    def move_joints(self, goal_deg, what: str, done: Done) -> None:
+        """A joint move of the homed arm to ``goal_deg`` (S1..W2) at manual speed (the tool at
+        most ``jog.manual_tool_speed_max_mm_s``); the soft limits and the safe volume are checked
+        over the whole move before anything moves (a refusal raises here, nothing moved)."""
+        goal = np.radians(np.asarray(goal_deg, dtype=float))
+        if goal.shape != (len(self.arm.joint_names),) or not np.all(np.isfinite(goal)):
+            raise SupervisorError(f"{what} refused: {len(self.arm.joint_names)} finite joint angles needed")
+        with self._lock:
+            self._refuse_if_busy(what)
+            self._require_enabled(what)
+            q0 = np.asarray(self.link.positions_rad(), dtype=float)
+            move = self.jogger._manual_speed(lambda f: plan_joint_move(self.arm, q0, goal, speed_fraction=f))
+            executor = MotionExecutor(self.link, self.arm, self.workspace)
+            executor.check(move)  # limits, safe volume, homed: refused before anything moves
+            self._aborted.clear()
+            self._start_worker("moving", what, lambda: executor.run(move), done)
 
     def jog_joint(self, joint: str, speed_deg_s: float) -> None:
         """Start or keep alive a continuous jog of ``joint`` (a new speed applies at once)."""

@@ -3,8 +3,10 @@
 ``cellctl calibrate stereo`` (both hand cameras' intrinsics and their relative
 pose) and ``cellctl calibrate hand-eye`` (the pair's pose on the hand), from
 images of a ChArUco board; besides the contract, ``calibrate model`` (the entry
-camera and ``belt_distance_mm``) and ``calibrate plan`` (arm poses for
-hand-eye over a board on the belt).  With ``--json`` the last stdout line is one JSON
+camera and ``belt_distance_mm``), ``calibrate plan`` (arm poses for
+hand-eye over a board on the belt), and ``calibrate run`` / ``calibrate install``
+(both calibrations on the running cell, through the daemon:
+:mod:`cellctl.cell.calibration_run`).  With ``--json`` the last stdout line is one JSON
 object and the human report goes to stderr.  Bad input raises
 InputError/ConfigError, which ``cellctl.cli.main`` prints as one line with exit
 code 2; OUT.yaml is written only when the command succeeds.
@@ -19,6 +21,7 @@ from typing import Optional
 import typer
 
 from cellctl.cli.common import console, emit_json, err_console
+from cellctl.cli.ops import SocketOption
 from cellctl.errors import InputError
 
 calibrate_app = typer.Typer(
@@ -328,12 +331,11 @@ def plan(
 
     from cellctl.calibration.board import load_board
     from cellctl.config.cameras import load_cameras
-    from cellctl.calibration.poses import plan_hand_eye_poses
+    from cellctl.calibration.poses import board_lying_face_up, plan_hand_eye_poses
     from cellctl.calibration.report import hand_motion_warnings
     from cellctl.cli.common import parse_floats
     from cellctl.kinematics.config import load_arm_config
     from cellctl.kinematics.ik import Pa10Kinematics
-    from cellctl.kinematics.rotations import rot_z
     from cellctl.motion.workspace import Workspace
 
     out_console = _report(json_out)
@@ -354,10 +356,7 @@ def plan(
     near = np.radians(numbers(near_joints, 7, "--near-joints"))
     if not kin.within_limits(near):
         raise InputError("--near-joints: outside the joint limits")
-    T_base_board = np.eye(4)
-    T_base_board[:3, :3] = rot_z(math.radians(board_yaw_deg)) @ np.diag([1.0, -1.0, -1.0])  # face up
-    half = 0.5 * board_cfg.square_mm * np.array([board_cfg.squares_x, board_cfg.squares_y, 0.0])
-    T_base_board[:3, 3] = centre - T_base_board[:3, :3] @ half
+    T_base_board = board_lying_face_up(board_cfg, centre, board_yaw_deg)
     poses, left_out = plan_hand_eye_poses(kin, Workspace(kin), cams, board_cfg, T_base_board, near,
                                           max_tilt_deg=max_tilt_deg)
     from cellctl.calibration.hand_eye import MIN_HAND_EYE_PAIRS
@@ -381,6 +380,140 @@ def plan(
     if json_out:
         emit_json({"poses": len(poses), "left_out": left_out, "T_base_board": _rounded(T_base_board, 9),
                    "hand": figures, "warnings": warnings, "out": str(out)})
+
+
+# The run's states after which nothing changes but an install (cellctl.cell.calibration_run.FINAL).
+_RUN_FINAL = ("done", "failed", "installed")
+POLL_S = 0.5
+
+
+def _change_table(out, change: dict) -> None:
+    from rich.table import Table
+
+    table = Table(title="change against the current cameras file")
+    for column in ("", "old", "new", "change"):
+        table.add_column(column, justify="right")
+    for side in ("left", "right"):
+        entry = change[side]
+        for name in ("fx", "fy", "cx", "cy"):
+            v = entry[name]
+            pct = f" ({v['change_pct']:+.3f} %)" if "change_pct" in v else ""
+            table.add_row(f"{side} {name} px", f"{v['old']:.2f}", f"{v['new']:.2f}", f"{v['change']:+.2f}{pct}")
+        pose = entry["T_hand_cam"]
+        table.add_row(f"{side} T_hand_cam", "", "", f"{pose['rotation_deg']:.3f} deg, {pose['translation_mm']:.2f} mm")
+    rig = change["rig"]
+    table.add_row("rig T_L_R", "", "", f"{rig['rotation_deg']:.3f} deg, {rig['translation_mm']:.2f} mm")
+    table.add_row("baseline mm", f"{rig['baseline_mm']['old']:.2f}", f"{rig['baseline_mm']['new']:.2f}",
+                  f"{rig['baseline_mm']['new'] - rig['baseline_mm']['old']:+.2f}")
+    out.print(table)
+
+
+@calibrate_app.command("run")
+def run_on_cell(
+    board: Path = _BOARD,
+    board_xyz: str = typer.Option(..., "--board-xyz", help="Centre of the board lying on the belt, base frame mm: x,y,z."),
+    board_yaw_deg: float = typer.Option(0.0, "--board-yaw-deg", help="Angle of the board's x axis from base x, about base z."),
+    max_tilt_deg: float = typer.Option(35.0, "--max-tilt-deg", help="Largest tilt of the hand off the board's normal."),
+    poses: int = typer.Option(12, "--poses", help="How many of the planned poses to take (spread over them), 4-60."),
+    settle_s: float = typer.Option(0.3, "--settle-s", help="Seconds at rest before each pair is taken."),
+    yes: bool = typer.Option(False, "--yes", help="Install the result without asking."),
+    timeout_s: float = typer.Option(1800.0, "--timeout", help="Seconds to wait for the run's result."),
+    json_out: bool = _JSON,
+    socket: Optional[str] = SocketOption,
+) -> None:
+    """Calibrate the hand cameras on the cell (Maintenance mode, group cellctl-maint): the daemon moves the
+    arm over the board lying on the belt, takes a pair and the flange pose at each planned pose, runs
+    stereo and hand-eye, and installs the new cameras.yaml when you confirm (the old one kept)."""
+    import math
+    import sys
+    import time
+
+    from cellctl.calibration.board import load_board
+    from cellctl.cli.common import parse_floats
+    from cellctl.daemon.client import CommandFailedError, ControlClient, socket_path
+
+    out = _report(json_out)
+    try:
+        centre = parse_floats(board_xyz, 3, "--board-xyz")
+    except typer.BadParameter as err:
+        raise InputError(err.message) from err
+    if not (4 <= poses <= 60):
+        raise InputError(f"--poses must be in [4, 60], got {poses}")
+    if not all(math.isfinite(v) for v in (board_yaw_deg, max_tilt_deg, settle_s, timeout_s)) \
+            or not 0 <= max_tilt_deg <= 60 or not 0 <= settle_s <= 10 or timeout_s <= 0:
+        raise InputError("--max-tilt-deg must be in [0, 60], --settle-s in [0, 10], --timeout positive and "
+                         "--board-yaw-deg finite")
+    board_cfg = load_board(board)
+    request = {"cmd": "calibrate_run", "board": board_cfg.model_dump(), "board_xyz_mm": centre,
+               "board_yaw_deg": board_yaw_deg, "max_tilt_deg": max_tilt_deg, "poses": poses, "settle_s": settle_s}
+    with ControlClient(socket_path(socket)) as client:
+        reply = client.call(request)
+        run_id = reply.get("run")
+        _say(out, f"calibrate run {run_id}: serial {reply.get('serial')} accepted")
+        seen, deadline = 0, time.monotonic() + timeout_s
+        while True:
+            calibration = client.call({"cmd": "status"})["status"].get("calibration") or {}
+            if calibration.get("run") != run_id:
+                raise CommandFailedError(f"calibrate run {run_id}: the daemon reports no such run "
+                                         f"(it restarted?): {calibration.get('run')}")
+            events = calibration.get("events") or []
+            for line in events[seen:]:
+                _say(out, line)
+            seen = len(events)
+            if calibration.get("state") in _RUN_FINAL:
+                break
+            if time.monotonic() > deadline:
+                raise CommandFailedError(f"calibrate run {run_id}: no result after {timeout_s:g} s "
+                                         f"({calibration.get('state')}); `cellctl status --json` shows it")
+            time.sleep(POLL_S)
+        if calibration["state"] == "failed":
+            raise CommandFailedError(f"calibrate run {run_id} failed: {calibration.get('error')}")
+        result = calibration["result"]
+        stereo, hand_eye = result["stereo"], result["hand_eye"]
+        _say(out, f"stereo RMS {stereo['rms_px']:.3f} px (left {stereo['left_rms_px']:.3f}, right "
+             f"{stereo['right_rms_px']:.3f}); baseline {stereo['baseline_mm']:.2f} mm; hand-eye RMS "
+             f"{hand_eye['rms_px']:.3f} px, board pose spread {hand_eye['rotation_residual_deg']:.3f} deg, "
+             f"{hand_eye['translation_residual_mm']:.2f} mm; {result['pairs_used']} pairs used of "
+             f"{result['poses']} poses")
+        for item in result["dropped"]:
+            _say(out, f"dropped {item['pair']}: {item['reason']}")
+        for warning in result["warnings"]:
+            _say(out, f"warning: {warning}")
+        _change_table(out, result["change"])
+        _say(out, f"candidate: {calibration['candidate']} (images and pairs.jsonl in {calibration['folder']})")
+        install = yes
+        if not yes and not json_out and sys.stdin.isatty():
+            install = typer.confirm(f"Install it as {calibration['cameras_file']} (the old file is kept)?",
+                                    default=False)
+        installed = None
+        if install:
+            installed = client.call({"cmd": "calibrate_install", "run": run_id})["installed"]
+            _say(out, f"installed {installed['cameras_file']}; the previous file kept as {installed['backup']}; "
+                 f"it applies {installed['applies']}")
+        else:
+            _say(out, f"not installed; install it later with `cellctl calibrate install {run_id}`")
+    if json_out:
+        emit_json({"run": run_id, "state": "installed" if installed else "done", "result": result,
+                   "candidate": calibration["candidate"], "folder": calibration["folder"],
+                   "cameras_file": calibration["cameras_file"], "installed": installed})
+
+
+@calibrate_app.command("install")
+def install_run(
+    run: str = typer.Argument(..., metavar="RUN", help="The run's id (cal-...), as `calibrate run` printed it."),
+    json_out: bool = _JSON,
+    socket: Optional[str] = SocketOption,
+) -> None:
+    """Install the cameras.yaml of a finished `calibrate run` (the old file kept as a backup, audited)."""
+    from cellctl.daemon.client import ControlClient, socket_path
+
+    with ControlClient(socket_path(socket)) as client:
+        installed = client.call({"cmd": "calibrate_install", "run": run})["installed"]
+    if json_out:
+        emit_json(installed)
+        return
+    _say(console, f"installed {installed['cameras_file']}; the previous file kept as {installed['backup']}; "
+         f"it applies {installed['applies']}")
 
 
 def register(app: typer.Typer) -> None:

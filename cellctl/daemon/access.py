@@ -7,7 +7,8 @@ Three groups, each including the rights of the ones below it:
                                  — stopping is always allowed to anyone who may connect
 ``cellctl-operator``  (OPERATOR) + reset, start, stop, hold, unhold, suspend, unsuspend,
                                  abort, clear, complete, mode production, resolve an item
-``cellctl-maint``     (MAINT)    + mode maintenance / manual, home, jog, force outputs, teach
+``cellctl-maint``     (MAINT)    + mode maintenance / manual, home, jog, force outputs, teach,
+                                 calibrate run / install
 ============================  ==========================================================
 
 root (uid 0) may do everything.  A caller in none of the groups gets no
@@ -83,6 +84,8 @@ COMMAND_LEVEL: dict[str, Level] = {
     "jog_cart": Level.MAINT,
     "force_output": Level.MAINT,
     "teach": Level.MAINT,
+    "calibrate_run": Level.MAINT,
+    "calibrate_install": Level.MAINT,
 }
 MODE_LEVEL: dict[str, Level] = {"production": Level.OPERATOR, "maintenance": Level.MAINT, "manual": Level.MAINT}
 

@@ -110,6 +110,9 @@ class ApiController:
         cycle = self.cell.cycle_status()
         if cycle is not None:
             snapshot["cycle"] = cycle
+        calibration = self.cell.calibration_status()
+        if calibration is not None:
+            snapshot["calibration"] = calibration
         snapshot["attention"] = operator_attention(self.cell)
         if self.plant_status is not None:
             try:
@@ -187,6 +190,18 @@ class ApiController:
         ``taught`` (posture, old, new, site_file) goes into the audit record too."""
         taught = self.cell.teach(name)
         return {"serial": self._immediate(f"teach {name}"), "taught": taught}
+
+    def calibrate_run(self, request: Any) -> dict[str, Any]:
+        """Start ``cellctl calibrate run``; the serial completes when the run ends, its progress
+        and result are in ``status()["calibration"]``."""
+        box: dict[str, str] = {}
+        serial = self._motion("calibrate run", lambda done: box.setdefault("run", self.cell.calibrate_run(request, done)))
+        return {"serial": serial, "run": box.get("run")}
+
+    def calibrate_install(self, run: str) -> dict[str, Any]:
+        """A finished run's cameras.yaml installed; ``installed`` goes into the audit record too."""
+        installed = self.cell.calibrate_install(run)
+        return {"serial": self._immediate(f"calibration {run} installed"), "installed": installed}
 
     def force_output(self, name: str, on: bool) -> int:
         self.cell.force_output(name, bool(on))

@@ -166,6 +166,43 @@ class TeachRequest(_Request):
     name: Annotated[str, Field(pattern=NAME_PATTERN)]
 
 
+class CalibrationBoard(_Request):
+    """The board of ``board.yaml`` (calibration contract); the cell checks the dictionary."""
+
+    type: Literal["charuco"]
+    squares_x: int = Field(ge=3, le=64)
+    squares_y: int = Field(ge=3, le=64)
+    square_mm: float = Field(gt=0, le=10000)
+    marker_mm: float = Field(gt=0, le=10000)
+    dictionary: Annotated[str, Field(pattern=r"^DICT_[A-Za-z0-9_]{1,40}$")]
+
+
+class CalibrateRunRequest(_Request):
+    """``cellctl calibrate run``: calibrate the hand cameras over the board lying on the belt
+    (cellctl.cell.calibration_run); completes when the run ends."""
+
+    cmd: Literal["calibrate_run"]
+    board: CalibrationBoard
+    board_xyz_mm: Annotated[list[float], Field(min_length=3, max_length=3)]
+    board_yaw_deg: float = Field(0.0, ge=-360, le=360)
+    max_tilt_deg: float = Field(35.0, ge=0, le=60)
+    poses: int = Field(12, ge=4, le=60)
+    settle_s: float = Field(0.3, ge=0, le=10)
+
+    @model_validator(mode="after")
+    def _near(self) -> "CalibrateRunRequest":
+        if not all(abs(v) <= 10_000 for v in self.board_xyz_mm):
+            raise ValueError("board_xyz_mm must be within ±10000 mm")
+        return self
+
+
+class CalibrateInstallRequest(_Request):
+    """Install a finished calibration run's cameras.yaml (the old file kept as a backup)."""
+
+    cmd: Literal["calibrate_install"]
+    run: Annotated[str, Field(pattern=NAME_PATTERN)]
+
+
 class ForceOutputRequest(_Request):
     cmd: Literal["force_output"]
     name: Annotated[str, Field(pattern=NAME_PATTERN)]
@@ -190,6 +227,8 @@ Request = Annotated[
         ResolveItemRequest,
         ExchangeBoxesRequest,
         TeachRequest,
+        CalibrateRunRequest,
+        CalibrateInstallRequest,
     ],
     Field(discriminator="cmd"),
 ]

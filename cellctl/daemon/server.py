@@ -355,6 +355,8 @@ class ControlServer:
         if changes:
             if "taught" in result:
                 command = {**command, **result["taught"]}
+            if "installed" in result:
+                command = {**command, "installed": result["installed"]}
             try:
                 self.audit.record(command=command, outcome="accepted", serial=result.get("serial"),
                                   uid=caller.uid, user=caller.user, pid=caller.pid)
@@ -402,6 +404,10 @@ class ControlServer:
             serial = c.exchange_boxes(request.note)
         elif cmd == "teach":  # the reply and the audit record carry the old and the new posture
             return c.teach(request.name)
+        elif cmd == "calibrate_run":
+            return c.calibrate_run(request.model_dump(exclude={"cmd"}))
+        elif cmd == "calibrate_install":  # the reply and the audit record carry the files and the change
+            return c.calibrate_install(request.run)
         else:  # pragma: no cover - the union has no other members
             raise RequestError(f"unknown cmd {cmd!r}")
         return {"serial": serial, "accepted": True}

@@ -3,6 +3,8 @@ folders, relaxed link timeouts) and the daemon's (every address from ``sim serve
 
 from __future__ import annotations
 
+import hashlib
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -17,12 +19,22 @@ RELAXED_TIMEOUTS = {
 }
 
 
+def streamer_socket(folder: Path) -> Path:
+    """The servo streamer's socket for a run in ``folder``: under the system's temporary
+    folder, since an AF_UNIX path has at most 107 bytes and run folders can be longer."""
+    digest = hashlib.sha256(str(Path(folder).resolve()).encode()).hexdigest()[:12]
+    return Path(tempfile.gettempdir()) / f"cellctl-streamer-{digest}" / "servo.sock"
+
+
 def run_config(options: Any, folder: Path) -> Path:
     """A copy of the cell config for this run: no start-up items, the run's seed,
     illuminance and ledger/photo folders; relative paths made absolute.
 
     ``options``: a :class:`sim_backends.run.RunOptions` (``config``, ``seed``,
-    ``speed``, ``lux``, ``relaxed_timeouts``)."""
+    ``speed``, ``lux``, ``relaxed_timeouts``, ``servo_streamer``).  With
+    ``servo_streamer`` (the default) the cell drives the arm through the servo
+    streamer process (``servo.backend: streamer``), which the cell's link
+    starts on the simulated bus and ends at close (``streamer.spawn``)."""
     source = Path(options.config)
     data = load_yaml(source)
     if not isinstance(data, dict):
@@ -46,6 +58,12 @@ def run_config(options: Any, folder: Path) -> Path:
         # the link timeouts of a real cell would abort the run for nothing.
         for key, values in RELAXED_TIMEOUTS.items():
             data[key] = {**(data.get(key) or {}), **values}
+    if getattr(options, "servo_streamer", True):
+        servo = dict(data.get("servo") or {})
+        servo["backend"] = "streamer"
+        servo["streamer"] = {**(servo.get("streamer") or {}), "spawn": True,
+                             "socket": str(streamer_socket(folder))}
+        data["servo"] = servo
     cycle = dict(data.get("cycle") or {})
     cycle["ledger"] = str(folder / "ledger.sqlite3")
     cycle["photo_dir"] = str(folder / "photos")
@@ -57,17 +75,29 @@ def run_config(options: Any, folder: Path) -> Path:
     return path
 
 
-def set_camera_error(config_path: Path, spec: str | int) -> None:
-    """Set ``sim.camera_error`` of a run config (the simulated cameras' calibration error,
-    :mod:`sim_backends.scene.camera_error`); ``none`` leaves the file as it is."""
+def own_cameras_file(config_path: Path, folder: Path, camera_error: str | int = "none") -> None:
+    """A run config's cameras file copied into ``folder`` (``calibrate run`` installs into
+    that copy, never into the file it came from) and its ``sim.camera_error`` (the simulated
+    cameras' calibration error, :mod:`sim_backends.scene.camera_error`) set."""
+    import shutil
+
     import yaml
 
     from sim_backends.scene.camera_error import error_seed
 
-    if error_seed(spec) is None:
-        return
     data = load_yaml(config_path)
-    data["sim"] = {**(data.get("sim") or {}), "camera_error": spec}
+    cameras = dict(data.get("cameras") or {})
+    if "calibration" in cameras:
+        source = Path(cameras["calibration"])
+        if not source.is_absolute():
+            source = Path(config_path).resolve().parent / source
+        copy = Path(folder) / "cameras.yaml"
+        if source.resolve() != copy.resolve():
+            shutil.copyfile(source, copy)
+        cameras["calibration"] = str(copy)
+        data["cameras"] = cameras
+    if error_seed(camera_error) is not None:
+        data["sim"] = {**(data.get("sim") or {}), "camera_error": camera_error}
     Path(config_path).write_text(yaml.safe_dump(data, sort_keys=False))
 
 

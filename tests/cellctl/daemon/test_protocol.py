@@ -72,6 +72,7 @@ def test_higher_groups_include_the_lower_ones_rights():
     assert level_from_groups({"wheel", "dialout"}) is Level.NONE
     assert COMMAND_LEVEL["estop"] is Level.VIEW  # stopping is always allowed
     assert {c for c, lvl in COMMAND_LEVEL.items() if lvl is Level.MAINT} == {"home", "jog_joint", "jog_cart",
-                                                                             "force_output", "teach"}
+                                                                             "force_output", "teach",
+                                                                             "calibrate_run", "calibrate_install"}
     assert MODE_LEVEL == {"production": Level.OPERATOR, "maintenance": Level.MAINT, "manual": Level.MAINT}
     assert required_level(parse_request(b'{"cmd": "mode", "mode": "maintenance"}')) is Level.MAINT
