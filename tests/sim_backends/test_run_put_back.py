@@ -4,27 +4,17 @@ Stopped with the pads free, and the next Start picks it again into its own box."
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import pytest
 
 from cellctl.errors import SupervisorError
 from sim_backends.run import RunOptions, run_simulation
+from tests.cellctl.daemon.conftest import wait_for
 
 REPO = Path(__file__).resolve().parents[2]
 
 pytestmark = pytest.mark.timeout(400)
-
-
-def wait_for(predicate, timeout_s: float, what: str):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.05)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
 class StopWithNoBox:
@@ -50,7 +40,7 @@ def test_a_stop_with_no_box_puts_the_item_back_and_the_next_start_places_it(tmp_
         try:
             cycle = controller.cycle
             cycle.box_for = StopWithNoBox(cycle.box_for, controller.machine)
-            wait_for(lambda: controller.machine.state.title == "Stopped", 240, "Stopped after the put-back")
+            wait_for(lambda: controller.machine.state.title == "Stopped", 240, "Stopped after the put-back", poll_s=0.05)
             record = controller.ledger.items()[-1]
             seen["record"] = record
             seen["steps"] = [(s.step, s.outcome) for s in controller.ledger.steps(record.item_id)]
