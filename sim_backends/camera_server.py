@@ -323,6 +323,8 @@ def plant_truth(plant: Any) -> dict[str, Any]:
                 "position_outside_safe_volume": getattr(counters, "position_outside_safe_volume", 0),
                 "events": list(getattr(counters, "events", []))[-TRUTH_EVENTS:],
             },
+            # Following-error faults (0x8611) the drives latched from the motion itself.
+            "following_error_faults": int(getattr(arm, "following_error_faults", 0)),
         }
 
 

@@ -56,6 +56,10 @@ def run_config(options: Any, folder: Path) -> Path:
     if options.relaxed_timeouts:
         # A shared 2-core CI machine stalls either process for tenths of a second:
         # the link timeouts of a real cell would abort the run for nothing.
+        # The drives' window (0x6065) is widened too: the simulated drives share one
+        # process and interpreter with the camera renderer of `sim serve`, so a
+        # rendered frame can hold them up for tens of milliseconds, which a real
+        # drive never is.
         for key, values in RELAXED_TIMEOUTS.items():
             data[key] = {**(data.get(key) or {}), **values}
     if getattr(options, "servo_streamer", True):

@@ -160,6 +160,7 @@ class Arm:
         self.mode = np.full(n, MODE_OFF)
         self.following_window_rad = np.full(n, 0.05)
         self.fault_code = np.zeros(n, dtype=int)  # latched by the plant, cleared by the drive's fault reset
+        self.following_error_faults = 0  # 0x8611 latched by the plant's own check (not injected faults)
         self.power = True
         self.homed = np.zeros(n, dtype=bool)
         self._power_up_zero = (
@@ -279,6 +280,7 @@ class Arm:
         following = position & (np.abs(self.demand_rad - self.position_rad) > self.following_window_rad)
         beyond = (self.position_rad < self.min_rad) | (self.position_rad > self.max_rad)
         if following.any() or beyond.any():
+            self.following_error_faults += int(np.count_nonzero(following & (self.fault_code == 0) & ~beyond))
             self.fault_code = np.where(
                 (self.fault_code == 0) & beyond, cia402.ERROR_POSITION_LIMIT,
                 np.where((self.fault_code == 0) & following, cia402.ERROR_FOLLOWING, self.fault_code),

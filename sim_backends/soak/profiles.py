@@ -83,6 +83,8 @@ PROFILES: dict[str, Profile] = {
                   description="make test: every kind once, a few minutes real"),
     "full": Profile("full", items=500, faults=240, min_each=10, speed=4.0, wrong_every=25, item_plant_s=40.0,
                     description="500 items, >= 200 faults, >= 10 of every kind"),
+    "none": Profile("none", items=100, faults=0, min_each=0, speed=4.0, wrong_every=0, item_plant_s=40.0,
+                    description="no injected fault: every intervention and following-error fault is the cell's own"),
 }
 
 

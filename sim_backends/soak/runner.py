@@ -557,6 +557,7 @@ class Soak(FaultInjector, Operator):
             "items_planned": self.profile.items, "faults_planned": len(self.plan),
             "operator_interventions": self.interventions, "daemon_restarts": self.daemon_restarts,
             "interventions_without_fault": self.spontaneous,
+            "following_error_faults": int(self.truth.get("following_error_faults", 0)),
             "operator_refed_unseen_arrivals": self.refed,
             "box_changes": self.box_changes,
             "plant_time_s": round(self.plant_s() - self.t0_plant, 1),

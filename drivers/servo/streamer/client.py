@@ -159,12 +159,17 @@ class StreamerServoLink:
     def _spawn(self) -> None:
         config = self.config.model_copy(update={"backend": self.settings.bus_backend,
                                                "clock_speed": float(getattr(self.clock, "speed", 1.0) or 1.0)})
-        self._spawn_log = open(self._spawn_log_path(), "ab")
-        self._spawned = subprocess.Popen(
-            [sys.executable, "-m", "drivers.servo.streamer", "--config-json", "-", "--exit-when-orphaned"],
-            stdin=subprocess.PIPE, stdout=self._spawn_log, stderr=subprocess.STDOUT, start_new_session=True)
-        self._spawned.stdin.write(config.model_dump_json().encode())
-        self._spawned.stdin.close()
+        try:
+            os.makedirs(os.path.dirname(os.path.abspath(self.settings.socket)), mode=0o700, exist_ok=True)
+            self._spawn_log = open(self._spawn_log_path(), "ab")
+            self._spawned = subprocess.Popen(
+                [sys.executable, "-m", "drivers.servo.streamer", "--config-json", "-", "--exit-when-orphaned"],
+                stdin=subprocess.PIPE, stdout=self._spawn_log, stderr=subprocess.STDOUT, start_new_session=True)
+            self._spawned.stdin.write(config.model_dump_json().encode())
+            self._spawned.stdin.close()
+        except OSError as err:
+            raise NotConnectedError(f"cannot start the servo streamer for {self.settings.socket}: {err}",
+                                    device=self.device) from err
 
     # --------------------------------------------------------------- requests
     def _connection(self):

@@ -177,3 +177,32 @@ def test_the_camera_path_stays_inside_the_units_syscall_filter_and_memory_deny_w
                                 sys.executable, str(script), str(video), str(still)],
                                capture_output=True, text=True, timeout=120)
         assert again.returncode == 0 and again.stdout == run.stdout, again.stderr[-2000:]
+
+
+STREAMER_UNIT = REPO / "systemd" / "cellctl-streamer.service"
+
+
+def test_the_streamer_unit_verifies_and_its_exposure_is_quoted_in_the_servo_timing_doc(tmp_path):
+    local = tmp_path / "cellctl-streamer.service"
+    local.write_text(STREAMER_UNIT.read_text().replace("/opt/cellctl/venv/bin/cellctl",
+                                                       str(Path(sys.executable).with_name("cellctl"))))
+    result = subprocess.run([ANALYZE, "verify", str(local)], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0 and "cellctl-streamer.service" not in result.stderr, result.stderr
+    result = subprocess.run([ANALYZE, "security", "--offline=true", str(STREAMER_UNIT)],
+                            capture_output=True, text=True, timeout=60)
+    match = re.search(r"Overall exposure level for cellctl-streamer\.service: (\d+\.\d)", result.stdout)
+    assert match, result.stdout[-500:] + result.stderr
+    assert float(match.group(1)) <= 1.4  # never looser than the daemon's unit
+    assert f"cellctl-streamer.service: exposure level {match.group(1)}" in (REPO / "docs" / "servo-timing.md").read_text()
+
+
+def test_the_streamer_unit_grants_real_time_and_nothing_else_beyond_the_daemons_hardening():
+    text = STREAMER_UNIT.read_text()
+    for line in ("CPUSchedulingPolicy=fifo", "User=cellctl", "ProtectSystem=strict", "NoNewPrivileges=yes",
+                 "RuntimeDirectory=cellctl-streamer", "DevicePolicy=closed", "Restart=on-failure",
+                 "PrivateNetwork=yes", "RestrictAddressFamilies=AF_UNIX", "CapabilityBoundingSet="):
+        assert re.search(rf"^{re.escape(line)}$", text, re.M), line
+    assert re.search(r"^LimitRTPRIO=\d+$", text, re.M) and re.search(r"^LimitMEMLOCK=\S+$", text, re.M)
+    assert not re.search(r"^RestrictRealtime=yes$", text, re.M)  # the one protection it must not have
+    daemon = UNIT.read_text()
+    assert re.search(r"^RestrictRealtime=yes$", daemon, re.M)  # the daemon keeps it: only the streamer is real time
