@@ -34,6 +34,7 @@ COMMAND_MODULES: list[str] = [
     "cellctl.cli.ops",
     "cellctl.cli.teach",
     "cellctl.cli.daemon_cmd",
+    "cellctl.cli.streamer_cmd",
     "cellctl.cli.items",
     "cellctl.cli.kin",
     "cellctl.cli.sim",
