@@ -137,7 +137,7 @@ def _run_table(report, summary: dict, items: int, speed: float):
 @sim_app.command("soak")
 def soak(
     items: int = typer.Option(None, "--items", "-n", help="How many items (default: the profile's); faults scale with them."),
-    faults: str = typer.Option("ci", "--faults", help="Fault profile: ci (a few minutes) or full (500 items, >= 200 faults)."),
+    faults: str = typer.Option("ci", "--faults", help="Fault profile: ci (a few minutes), full (500 items, >= 200 faults) or none (no injected fault)."),
     seed: int = typer.Option(0, "--seed", help="Fault plan, feeding and scene seed."),
     speed: float = typer.Option(None, "--speed", help="Plant clock K times real time (default: the profile's)."),
     config: Path = typer.Option(Path("config/cell.sim.yaml"), "--config", "-c", help="The simulated cell's configuration."),
