@@ -10,6 +10,7 @@ import DriverTimeoutError`` keeps working)::
     ├── InputError                  a bad image, model file or CLI argument
     ├── MotionError                 kinematics, trajectory or workspace refusal
     │   └── SafetyRangeError        a target or path outside the safe volume
+    ├── RecognitionError            the recognition worker died, hung or refused a request
     └── SupervisorError             a command refused by the state machine
 
     DriverError                     (drivers.errors: timeouts, links, faults, refusals, unconfirmed stops)
@@ -52,7 +53,7 @@ from drivers.errors import (
 
 __all__ = [
     "CONFIG_ERRORS", "INPUT_ERRORS", "KNOWN_ERRORS", "MOTION_ERRORS", "REFUSAL_ERRORS",
-    "CellError", "ConfigError", "InputError", "MotionError", "SafetyRangeError", "SupervisorError",
+    "CellError", "ConfigError", "InputError", "MotionError", "RecognitionError", "SafetyRangeError", "SupervisorError",
     "CommandRefusedError", "DeviceFaultError", "DriverConfigError", "DriverError", "DriverTimeoutError",
     "InvalidArgumentError", "MotionAbortedError", "NotConnectedError", "ProtocolError", "SetpointRangeError",
     "StopNotConfirmedError",
@@ -84,6 +85,11 @@ class MotionError(CellError):
 class SafetyRangeError(MotionError):
     """A target or a path leaves the safe volume (the safe-range rule of the
     stereo-depth paper, ``002_…``); nothing moved."""
+
+
+class RecognitionError(CellError):
+    """The recognition worker process died, did not answer in time, or refused
+    a request; the message says which (a new worker is starting)."""
 
 
 class SupervisorError(CellError):

@@ -33,11 +33,15 @@ def _socket_fds() -> set[str]:
 
 
 def _children() -> set[int]:
+    """Child processes, less multiprocessing's resource tracker: the stdlib starts it
+    with the first spawned process and it lives as long as this process, by design."""
+    from multiprocessing import resource_tracker
+
     try:
         text = Path(f"/proc/{os.getpid()}/task/{os.getpid()}/children").read_text()
     except OSError:
         return set()
-    return {int(pid) for pid in text.split()}
+    return {int(pid) for pid in text.split()} - {resource_tracker._resource_tracker._pid}
 
 
 def _live_threads() -> set[threading.Thread]:

@@ -372,7 +372,9 @@ class CellController:
         kin = Pa10Kinematics(self.config.arm_config())
         self.arm = MotionArm(d.servo, kin, cycle_config, speed_fraction=self.speed_fraction)
         self.vision = vision = RetryingVision(calibration, background, self.photo_dir, seed=self.seed,
-                                              belt_direction_px=cycle_config.belt_direction_in_model_image)
+                                              belt_direction_px=cycle_config.belt_direction_in_model_image,
+                                              worker=cycle_config.recognition == "worker",
+                                              timeout_s=cycle_config.recognition_timeout_s).start()
         book = self.book
         self.boxes = box_assigner(cycle_config, taken=self.ledger.boxes_in_use())
         self.cycle = TimedPickCycle(
@@ -424,6 +426,8 @@ class CellController:
     def close(self) -> None:
         """Stop everything in reverse order; safe to call twice."""
         self.stop_cycle()
+        if self.vision is not None:
+            self.vision.close()  # the recognition worker process
         if self.calibration is not None:
             self.calibration.close()
         if self.motion is not None:

@@ -7,6 +7,13 @@ for the item; ``recognize`` runs it on a stereo pair.  After a restart the
 recognizer is rebuilt from the saved model file, so an item modelled before
 the restart can still be recognised.
 
+With ``worker=True`` the recognition runs in a process of its own
+(:class:`~cellctl.vision.worker.RecognitionWorker`, started by :meth:`start`,
+ended by :meth:`close`): the same recognizer on the same saved model file, so
+the same seed gives the same pose; a worker that dies or hangs fails that
+recognition with a :class:`~cellctl.errors.RecognitionError`.  Without it, in
+the caller's thread (unit tests, debugging).
+
 Files are written to a temporary name, fsync'd and renamed, so a power cut
 never leaves a half-written photo or model under the name the ledger
 records.
@@ -29,6 +36,7 @@ from cellctl.supervisor.cycle import ModelFiles, Pose
 from cellctl.vision.camera import PinholeCamera
 from cellctl.vision.photomodel import ModelBuildSettings, PhotoModel, build_photo_model
 from cellctl.vision.recognizer import Recognizer, RecognizerSettings
+from cellctl.vision.worker import RecognitionWorker
 
 _UNSAFE = re.compile(r"[^A-Za-z0-9._-]")
 
@@ -52,7 +60,8 @@ class PhotoModelVision:
                  build_settings: ModelBuildSettings | None = None,
                  recognizer_settings: RecognizerSettings | None = None,
                  seed: int = 0, keep_recognizers: int = 8,
-                 belt_direction_px: tuple[float, float] = (0.0, -1.0)) -> None:
+                 belt_direction_px: tuple[float, float] = (0.0, -1.0),
+                 worker: bool = False, timeout_s: float = 60.0) -> None:
         self.cameras = cameras
         self.background = _image(background)
         self.folder = Path(folder)
@@ -63,6 +72,26 @@ class PhotoModelVision:
         self._recognizers: OrderedDict[str, Recognizer] = OrderedDict()
         self._keep = keep_recognizers
         self.belt_direction_px = belt_direction_px
+        #: The recognition process (``worker=True``), or None: recognition in the caller's thread.
+        self.worker = RecognitionWorker(cameras, recognizer_settings, background=self.background,
+                                        timeout_s=timeout_s, keep_recognizers=keep_recognizers) if worker else None
+
+    def start(self) -> "PhotoModelVision":
+        """Start the recognition worker (it warms up meanwhile); nothing to do in process."""
+        if self.worker is not None:
+            self.worker.start()
+        return self
+
+    def close(self) -> None:
+        """End the recognition worker (no process left behind); safe to call twice."""
+        if self.worker is not None:
+            self.worker.close()
+
+    def __enter__(self) -> "PhotoModelVision":
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
     def paths(self, item_id: str) -> ModelFiles:
         folder = self.folder / _UNSAFE.sub("_", item_id)
@@ -83,18 +112,26 @@ class PhotoModelVision:
         with open(temporary, "rb") as handle:
             os.fsync(handle.fileno())
         os.replace(temporary, files.model_path)
-        self._remember(item_id, Recognizer(self.cameras, model, self.recognizer_settings))
+        if self.worker is None:
+            self._remember(item_id, Recognizer(self.cameras, model, self.recognizer_settings))
         return files
 
     def recognize(self, item_id: str, left: Any, right: Any) -> Pose:
+        if self.worker is not None:
+            result = self.worker.recognize(self.paths(item_id).model_path, _image(left), _image(right),
+                                           seed=self.seed)
+        else:
+            result = self._recognizer(item_id).recognize(_image(left), _image(right), seed=self.seed)
+        return Pose(result.x_mm, result.y_mm, result.z_mm, result.theta_deg, result.fitness,
+                    bool(result.found), result.elapsed_ms)
+
+    def _recognizer(self, item_id: str) -> Recognizer:
         recognizer = self._recognizers.get(item_id)
         if recognizer is None:
             model = PhotoModel.load(self.paths(item_id).model_path)
             recognizer = Recognizer(self.cameras, model, self.recognizer_settings)
             self._remember(item_id, recognizer)
-        result = recognizer.recognize(_image(left), _image(right), seed=self.seed)
-        return Pose(result.x_mm, result.y_mm, result.z_mm, result.theta_deg, result.fitness,
-                    bool(result.found), result.elapsed_ms)
+        return recognizer
 
     def belt_offset_mm(self, item_id: str) -> float:
         """Where the item's centre (the model's origin) lay along the belt when its

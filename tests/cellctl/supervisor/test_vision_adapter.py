@@ -1,6 +1,10 @@
-"""The cycle's vision adapter on the real photo-model recognizer (one rendered case)."""
+"""The cycle's vision adapter on the real photo-model recognizer (one rendered case),
+in the caller's thread and in the recognition worker process."""
 
 from __future__ import annotations
+
+import os
+from dataclasses import replace
 
 import pytest
 
@@ -59,3 +63,18 @@ def test_the_belt_offset_is_where_the_photo_shows_the_item_centre(seed, tmp_path
     # From the saved model after a restart, and with the belt running the other way in the image.
     again = PhotoModelVision(cameras, scene.background, tmp_path / "models", belt_direction_px=(0.0, 1.0))
     assert again.belt_offset_mm("item") == pytest.approx(-vision.belt_offset_mm("item"), abs=1e-6)
+
+
+def test_the_worker_process_gives_the_in_process_pose_and_errors(case, tmp_path):
+    cameras, scene = case
+    in_process = PhotoModelVision(cameras, scene.background, tmp_path / "models", seed=5)
+    in_process.build_model("shirt/1", scene.photo)
+    expected = in_process.recognize("shirt/1", scene.left, scene.right)
+    with PhotoModelVision(cameras, scene.background, tmp_path / "models", seed=5, worker=True) as vision:
+        pose = vision.recognize("shirt/1", scene.left, scene.right)
+        with pytest.raises(InputError, match="model file not found"):
+            vision.recognize("ghost", scene.left, scene.right)
+        pid = vision.worker.pid
+    assert pose.found and pose.elapsed_ms > 0
+    assert replace(pose, elapsed_ms=0.0) == replace(expected, elapsed_ms=0.0)
+    assert vision.worker.pid is None and not os.path.exists(f"/proc/{pid}")  # joined and reaped
