@@ -25,8 +25,9 @@ at :meth:`start_stream`; at most the drive's window, 0x6065).
 
 Life cycle: the constructor opens nothing.  :meth:`connect` attaches to the
 streamer at ``streamer.socket`` (starting it first when ``streamer.spawn``
-and none answers); :meth:`close` detaches, and ends a streamer this link
-started.  ``lookahead`` (class attribute) tells motion code that the source
+and none answers); :meth:`close` detaches, and with ``streamer.spawn`` ends
+the streamer (the one it started, or the one it took over from a killed
+owner).  ``lookahead`` (class attribute) tells motion code that the source
 is called ahead of the motion, not once per cycle.
 """
 
@@ -114,9 +115,13 @@ class StreamerServoLink:
 
     def close(self) -> None:
         self._stop_feeder()
-        if self._spawned is not None:
+        # With spawn the streamer lives as long as its owner: the one that started it,
+        # or the one that took it over after that owner was killed.
+        ended = False
+        if self.settings.spawn and self.block is not None:
             try:
                 self._call("shutdown")
+                ended = True
             except DriverError:
                 pass
         with self._connections_lock:
@@ -137,6 +142,10 @@ class StreamerServoLink:
                 self._spawned.kill()
                 self._spawned.wait(timeout=5.0)
             self._spawned = None
+        elif ended:  # a streamer another owner started: gone once its socket is
+            deadline = time.monotonic() + 10.0
+            while os.path.exists(self.settings.socket) and time.monotonic() < deadline:
+                time.sleep(0.02)
         if self._spawn_log is not None:
             self._spawn_log.close()
             self._spawn_log = None
