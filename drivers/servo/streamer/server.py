@@ -419,7 +419,7 @@ class StreamerServer:
 
     def _spawn(self, target, name: str) -> None:
         thread = threading.Thread(target=target, name=name, daemon=True)
-        self._threads.append(thread)
+        self._threads = [t for t in self._threads if t.is_alive()] + [thread]  # owners come and go for months
         thread.start()
 
 
