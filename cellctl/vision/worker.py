@@ -16,10 +16,13 @@ first :meth:`~RecognitionWorker.recognize` waits for that, up to
 then terminates and kills it: no process is left behind.  A child also ends
 when its pipe closes (the daemon died).
 
-Requests: the pair of images (pickled numpy arrays over the pipe: two 640×480
-BGR images pickle in well under a millisecond, less than a copy into shared
-memory and a message saying so costs; ``bench/recognition_worker.py`` measures
-both), the model file's path, the seed.  The child keeps the recognizers of the
+Requests: the pair of images, copied into one block of shared memory sized for
+the cameras' images (a pair pickled through the pipe took 10× as long as the
+copy on the loaded 2-core machine: the child is scheduled once per socket
+buffer's worth; ``bench/recognition_worker.py`` measures both, figures in
+docs/servo-timing.md); an image of another size or type goes pickled with the
+request, for the recognizer to refuse with its own message.  The pipe carries
+the model file's path, the seed and the reply.  The child keeps the recognizers of the
 last ``keep_recognizers`` model files (by path and modification time).
 Replies: the :class:`~cellctl.vision.recognizer.Recognition` (pose, fitness,
 found, timings), or the error the recognizer raised (an
@@ -46,6 +49,7 @@ import threading
 import time
 import traceback
 from collections import OrderedDict
+from multiprocessing import shared_memory
 from pathlib import Path
 from typing import Any
 
@@ -94,6 +98,10 @@ class RecognitionWorker:
         self._serial = 0
         self._lock = threading.Lock()
         self._slots = threading.BoundedSemaphore(1 + self.queue_size)
+        # The hand cameras' images, (h, w, 3) BGR, one after the other in the block.
+        self._shapes = tuple((size[1], size[0], 3) for size in (PinholeCamera.from_config(cameras.left).image_size,
+                                                                 PinholeCamera.from_config(cameras.right).image_size))
+        self._block: shared_memory.SharedMemory | None = None
         self._closed = False
 
     # -- life cycle ----------------------------------------------------------
@@ -121,6 +129,10 @@ class RecognitionWorker:
         with self._lock:
             self._closed = True
             self._stop_child(ask=True)
+            if self._block is not None:
+                self._block.close()
+                self._block.unlink()
+                self._block = None
 
     def __enter__(self) -> "RecognitionWorker":
         return self.start()
@@ -150,9 +162,16 @@ class RecognitionWorker:
         self._ensure_ready(self.start_timeout_s)
         self._serial += 1
         serial = self._serial
+        if self._fits(left, right):
+            left_view, right_view = _views(self._block.buf, self._shapes)
+            left_view[...] = left
+            right_view[...] = right
+            del left_view, right_view  # no export of the block outlives the call (close() unmaps it)
+            images = None
+        else:
+            images = (left, right)
         try:
-            payload = pickle.dumps(("recognize", serial, model_path, left, right, seed),
-                                   protocol=pickle.HIGHEST_PROTOCOL)
+            payload = pickle.dumps(("recognize", serial, model_path, images, seed), protocol=pickle.HIGHEST_PROTOCOL)
         except (pickle.PicklingError, TypeError, AttributeError) as err:
             raise RecognitionError(f"the image pair cannot be sent to the recognition worker: {err}") from err
         try:
@@ -179,11 +198,18 @@ class RecognitionWorker:
 
     # -- internals (called with self._lock held) -----------------------------
 
+    def _fits(self, left: Any, right: Any) -> bool:
+        return all(isinstance(image, np.ndarray) and image.dtype == np.uint8 and image.shape == shape
+                   for image, shape in zip((left, right), self._shapes))
+
     def _spawn(self) -> None:
+        if self._block is None:
+            self._block = shared_memory.SharedMemory(create=True, size=sum(int(np.prod(s)) for s in self._shapes))
         parent, child = self._context.Pipe(duplex=True)
         process = self._context.Process(
             target=serve, name="cellctl-recognition",
-            args=(child, self.cameras, self.settings, self.background, self.keep_recognizers), daemon=True)
+            args=(child, self._block.name, self._shapes, self.cameras, self.settings, self.background,
+                  self.keep_recognizers), daemon=True)
         process.start()
         child.close()  # the child's end lives in the child only: its death closes the pipe
         self._process, self._conn, self._ready = process, parent, False
@@ -266,12 +292,30 @@ def _send_timeout(conn: Any, timeout_s: float) -> None:
 # -- the child -----------------------------------------------------------------
 
 
-def serve(conn: Any, cameras: CamerasConfig, settings: RecognizerSettings | None, background: np.ndarray | None,
-          keep: int) -> None:
+def _views(buffer: Any, shapes: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """The left and right images in the shared block."""
+    first = int(np.prod(shapes[0]))
+    return (np.ndarray(shapes[0], np.uint8, buffer, 0), np.ndarray(shapes[1], np.uint8, buffer, first))
+
+
+def serve(conn: Any, block_name: str, shapes: tuple, cameras: CamerasConfig, settings: RecognizerSettings | None,
+          background: np.ndarray | None, keep: int) -> None:
     """The worker process's main: warm up, say ready, answer requests until ``close`` or EOF."""
     from cellctl.logs import configure
 
     configure()
+    block = shared_memory.SharedMemory(name=block_name)
+    try:
+        _serve(conn, _views(block.buf, shapes), cameras, settings, background, keep)
+    finally:
+        try:
+            block.close()
+        except BufferError:
+            pass  # a view still exported at exit: the process unmaps it anyway
+
+
+def _serve(conn: Any, shared: tuple[np.ndarray, np.ndarray], cameras: CamerasConfig,
+           settings: RecognizerSettings | None, background: np.ndarray | None, keep: int) -> None:
     began = time.perf_counter()
     try:
         warm_up(cameras, settings, background)
@@ -289,7 +333,8 @@ def serve(conn: Any, cameras: CamerasConfig, settings: RecognizerSettings | None
             return  # the daemon closed the pipe or died
         if message[0] == "close":
             return
-        _, serial, model_path, left, right, seed = message
+        _, serial, model_path, images, seed = message
+        left, right = shared if images is None else images
         try:
             recognizer = _recognizer(recognizers, keep, cameras, settings, model_path)
             reply = ("result", serial, recognizer.recognize(left, right, seed=seed))
