@@ -76,6 +76,13 @@ def record_cost(folder: Path, records: int) -> dict:
     return {key: 1000 * statistics.median(values) for key, values in times.items()}
 
 
+def write_block(doc: Path, begin: str, end: str, text: str) -> None:
+    """Replace the part of ``doc`` from the line ``begin`` to the line ``end`` (``text`` includes both)."""
+    head, rest = doc.read_text().split(begin, 1)
+    _old, tail = rest.split(end, 1)
+    doc.write_text(head + text + tail)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--events", type=int, default=4000)
@@ -102,10 +109,7 @@ def main() -> int:
     ])
     print(text)
     if not args.no_doc:
-        doc = DOC.read_text()
-        head, rest = doc.split(BEGIN, 1)
-        _old, tail = rest.split(END, 1)
-        DOC.write_text(head + text + tail)
+        write_block(DOC, BEGIN, END, text)
     return 0 if d["unique"] == d["events"] else 1
 
 
