@@ -7,8 +7,10 @@ also the simulated adapter on a pty), ``socketcan`` (can0 on the cell PC).
 Connect: NMT reset communication → wait for the seven boot-up messages →
 SDO configuration per drive (heartbeat producer 0x1017, consumer 0x1016:01 on
 the master's heartbeat, quick stop option 0x605A, following error window
-0x6065, interpolation period 0x60C2, CSP mode 0x6060 = 8, PDO mapping with
-the CiA 301 procedure: disable, clear, map, count, enable) → NMT start.
+0x6065, interpolation period 0x60C2, the joint's mode 0x6060: CSP = 8, or
+IP = 7 with linear interpolation 0x60C0 = 0; PDO mapping with the CiA 301
+procedure: disable, clear, map, count, enable; RPDO1's set-point is 0x607A
+in CSP, the interpolation data record 0x60C1:01 in IP) → NMT start.
 Then the base class's cycle thread sends per period the seven RPDO1s and one
 SYNC; the drives answer each SYNC with TPDO1 (and TPDO2 every
 ``tpdo2_every_n_sync`` SYNCs).
@@ -371,10 +373,14 @@ class CanopenServoLink(ServoLink):
             (c.FOLLOWING_ERROR_WINDOW, 0, max(1, round(cfg.following_error_window_rad * scale.counts_per_rad))),
             (c.INTERPOLATION_TIME_PERIOD, 1, period_value),
             (c.INTERPOLATION_TIME_PERIOD, 2, period_index),
-            (c.MODES_OF_OPERATION, 0, c.MODE_CSP),
         ]
+        mode = self._operating_mode[j]
+        if mode == c.MODE_IP:
+            # Before 0x6060: a drive without linear interpolation aborts this write.
+            writes.append((c.INTERPOLATION_SUB_MODE_SELECT, 0, c.IP_SUB_MODE_LINEAR))
+        writes.append((c.MODES_OF_OPERATION, 0, mode))
         pdos = (
-            (c.RPDO1_COMMUNICATION, c.RPDO1_MAPPING, c.COB_RPDO1 + node, 255, c.RPDO1_LAYOUT),
+            (c.RPDO1_COMMUNICATION, c.RPDO1_MAPPING, c.COB_RPDO1 + node, 255, c.rpdo1_layout(mode)),
             (c.TPDO1_COMMUNICATION, c.TPDO1_MAPPING, c.COB_TPDO1 + node, 1, c.TPDO1_LAYOUT),
             (c.TPDO2_COMMUNICATION, c.TPDO2_MAPPING, c.COB_TPDO2 + node, cfg.tpdo2_every_n_sync, c.TPDO2_LAYOUT),
         )
@@ -391,7 +397,7 @@ class CanopenServoLink(ServoLink):
             self._write_object(j, index, subindex, encode_value(index, subindex, value),
                                max(0.01, deadline - time.monotonic()))
         self._desired[j] = c.PowerState.SWITCH_ON_DISABLED
-        self._mode[j] = c.MODE_CSP
+        self._mode[j] = mode
 
     def _transmit(self, frames, *, sync: bool) -> None:
         for j, (controlword, target, mode) in enumerate(frames):

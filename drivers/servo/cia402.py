@@ -25,6 +25,15 @@ RPDO1 (controlword, target position, mode) round trip:
 >>> payload.hex(), unpack_rpdo1(payload)
 ('0f002efbffff08', (15, -1234, 8))
 
+Interpolated position mode (7): the same RPDO1 frame, but its 32-bit field is
+mapped to the interpolation data record 0x60C1:01 instead of 0x607A, and the
+controlword carries bit 4 "enable ip mode" once the drive is enabled:
+
+>>> operation_mode("ip"), [hex(entry) for entry in rpdo1_mapping(MODE_IP)]
+(7, ['0x60400010', '0x60c10120', '0x60600008'])
+>>> hex(operation_controlword(CONTROLWORD_ENABLE_OPERATION, MODE_IP)), ip_mode_active(0x1237)
+('0x1f', True)
+
 Units: encoder counts of the motor times the gear ratio per joint radian:
 
 >>> scale = JointScale(counts_per_rev=8192, gear_ratio=100.0)
@@ -66,6 +75,9 @@ TARGET_POSITION = 0x607A  # INTEGER32, counts
 HOME_OFFSET = 0x607C  # INTEGER32, counts
 HOMING_METHOD = 0x6098  # INTEGER8
 HOMING_SPEEDS = 0x6099  # sub 1: speed during search for switch, counts/s
+# Interpolated position mode (CiA 402-2, objects 0x60C0-0x60C4)
+INTERPOLATION_SUB_MODE_SELECT = 0x60C0  # INTEGER16: 0 = linear interpolation; < 0 manufacturer specific
+INTERPOLATION_DATA_RECORD = 0x60C1  # sub 1: the position set-point, INTEGER32 counts (linear interpolation)
 INTERPOLATION_TIME_PERIOD = 0x60C2  # sub 1: value, sub 2: index (10^index s)
 DIGITAL_OUTPUTS = 0x60FE  # sub 1: physical outputs, bit 0 = set brake
 
@@ -74,7 +86,13 @@ DEVICE_TYPE_SERVO = 0x00020192
 # --- modes of operation (0x6060)
 MODE_PROFILE_POSITION = 1
 MODE_HOMING = 6
+MODE_IP = 7  # interpolated position
 MODE_CSP = 8  # cyclic synchronous position
+# The streaming modes a joint may be configured for (DriveJointConfig.operation_mode).
+OPERATION_MODES = {"csp": MODE_CSP, "ip": MODE_IP}
+
+# Sub-modes of interpolated position mode (0x60C0) the drives implement.
+IP_SUB_MODE_LINEAR = 0
 
 # Homing methods (0x6098) the simulated drives implement.
 HOMING_ON_SWITCH = 19  # positive home switch, falling edge: search, then set home offset
@@ -88,12 +106,14 @@ CONTROLWORD_SWITCH_ON = 0x0007  # also "disable operation"
 CONTROLWORD_ENABLE_OPERATION = 0x000F
 CONTROLWORD_FAULT_RESET = 0x0080  # acts on the rising edge of bit 7
 CONTROLWORD_HOMING_START = 0x0010  # bit 4 in homing mode: start homing
+CONTROLWORD_ENABLE_IP_MODE = 0x0010  # bit 4 in interpolated position mode: enable ip mode
 
 # --- statusword bits
 STATUS_VOLTAGE_ENABLED = 1 << 4
 STATUS_REMOTE = 1 << 9
 STATUS_TARGET_REACHED = 1 << 10
 STATUS_HOMING_ATTAINED = 1 << 12  # in homing mode
+STATUS_IP_MODE_ACTIVE = 1 << 12  # in interpolated position mode: the drive follows the data record
 STATUS_HOMING_ERROR = 1 << 13  # in homing mode (following error in CSP)
 STATUS_STO_ACTIVE = 1 << 14  # manufacturer: E-stop chain open, safe torque off
 STATUS_POSITION_VALID = 1 << 15  # manufacturer: homed since power-up, position valid
@@ -290,6 +310,8 @@ def step_toward(state: PowerState, target: PowerState) -> int:
 
 # --- PDO layouts.  Little-endian (CiA 301); sizes in bits for the mapping entries.
 RPDO1_LAYOUT = ((CONTROLWORD, 0, 16), (TARGET_POSITION, 0, 32), (MODES_OF_OPERATION, 0, 8))
+# IP mode: the set-point goes to the interpolation data record (same size and place in the frame).
+RPDO1_LAYOUT_IP = ((CONTROLWORD, 0, 16), (INTERPOLATION_DATA_RECORD, 1, 32), (MODES_OF_OPERATION, 0, 8))
 TPDO1_LAYOUT = ((STATUSWORD, 0, 16), (POSITION_ACTUAL_VALUE, 0, 32), (MODES_OF_OPERATION_DISPLAY, 0, 8))
 TPDO2_LAYOUT = ((VELOCITY_ACTUAL_VALUE, 0, 32), (ERROR_CODE, 0, 16), (BRAKE_ENGAGED, 0, 8))
 _RPDO1 = struct.Struct("<Hib")
@@ -307,6 +329,52 @@ def mapping_entry(index: int, subindex: int, bits: int) -> int:
     '0x60410010'
     """
     return (index << 16) | (subindex << 8) | bits
+
+
+def operation_mode(name: str) -> int:
+    """Modes of operation (0x6060) of a configured streaming mode ("csp" or "ip").
+
+    >>> operation_mode("csp")
+    8
+    """
+    return OPERATION_MODES[name]
+
+
+def rpdo1_layout(mode: int) -> tuple:
+    """The RPDO1 layout of a joint streaming in ``mode`` (MODE_CSP or MODE_IP)."""
+    return RPDO1_LAYOUT_IP if mode == MODE_IP else RPDO1_LAYOUT
+
+
+def rpdo1_mapping(mode: int) -> list[int]:
+    """The RPDO1 mapping entries (0x1600:01..03) for ``mode``.
+
+    >>> [hex(entry) for entry in rpdo1_mapping(MODE_CSP)]
+    ['0x60400010', '0x607a0020', '0x60600008']
+    """
+    return [mapping_entry(*entry) for entry in rpdo1_layout(mode)]
+
+
+def operation_controlword(controlword: int, mode: int) -> int:
+    """``controlword`` with bit 4 "enable ip mode" in interpolated position
+    mode, for a drive that is operation enabled (the command is enable operation).
+
+    >>> hex(operation_controlword(CONTROLWORD_ENABLE_OPERATION, MODE_CSP))
+    '0xf'
+    >>> hex(operation_controlword(CONTROLWORD_SHUTDOWN, MODE_IP))
+    '0x6'
+    """
+    if mode == MODE_IP and controlword == CONTROLWORD_ENABLE_OPERATION:
+        return controlword | CONTROLWORD_ENABLE_IP_MODE
+    return controlword
+
+
+def ip_mode_active(statusword: int) -> bool:
+    """Statusword bit 12 in interpolated position mode: "ip mode active".
+
+    >>> ip_mode_active(0x0237)
+    False
+    """
+    return bool(statusword & STATUS_IP_MODE_ACTIVE)
 
 
 def pack_rpdo1(controlword: int, target_counts: int, mode: int) -> bytes:

@@ -12,6 +12,9 @@
 Traceback (most recent call last):
 ...
 drivers.errors.DriverConfigError: servo.yaml: period_s: Input should be greater than 0 (got 0)
+>>> joints = [{**joint, "operation_mode": "ip"} for joint in _DEFAULT_JOINTS]
+>>> sorted({joint.operation_mode for joint in ServoConfig(joints=joints).joints})
+['ip']
 """
 
 from __future__ import annotations
@@ -42,6 +45,11 @@ class DriveJointConfig(BaseModel):
     # The streamer's jerk-limited stop (drivers.servo.streamer.stopping) stays within these.
     max_acceleration_rad_s2: float = Field(4.0, gt=0)
     max_jerk_rad_s3: float = Field(40.0, gt=0)
+    # How the drive takes the stream's set-points: "csp" cyclic synchronous
+    # position (0x6060 = 8, target 0x607A), or "ip" interpolated position
+    # (0x6060 = 7, data record 0x60C1:01, linear interpolation 0x60C0 = 0
+    # over the interpolation period 0x60C2) where the drive has that mode.
+    operation_mode: Literal["csp", "ip"] = "csp"
 
     @model_validator(mode="after")
     def _range(self) -> "DriveJointConfig":

@@ -19,7 +19,11 @@ Stream contract
     than ``max_velocity_rad_s`` (else :class:`MotionAbortedError`).  A failed check,
     an exception from the source, or a joint leaving OPERATION_ENABLED stops
     the stream; the link holds position and :attr:`stream_error` says why.
-    A stream needs every joint enabled, in CSP mode and not homing.
+    A stream needs every joint enabled in its configured mode
+    (``DriveJointConfig.operation_mode``) and not homing: CSP (0x6060 = 8,
+    the set-point goes to 0x607A), or IP (0x6060 = 7, the set-point goes to
+    the data record 0x60C1:01 and the drive reports statusword bit 12 "ip
+    mode active"); the stream is the same for the caller either way.
 
 Clock and K
     ``period_s`` is in the clock's seconds.  The clock is the ``clock``
@@ -58,14 +62,13 @@ class SetpointCycle:
             all_joints = range(len(self.joint_names))
             self._require_connected(all_joints)
             not_ready = [
-                self.joint_names[j]
+                f"{self.joint_names[j]} ({self.config.joints[j].operation_mode.upper()})"
                 for j in all_joints
-                if self._state(j) != PowerState.OPERATION_ENABLED
-                or self._mode_display[j] != cia402.MODE_CSP
-                or self._homing_start[j]
+                if not self._follows_stream(j)
             ]
             if not_ready:
-                raise CommandRefusedError(f"cannot stream: joints not enabled in CSP mode: {', '.join(not_ready)}")
+                raise CommandRefusedError(f"cannot stream: joints not enabled in their configured mode: "
+                                          f"{', '.join(not_ready)}")
             if self._source is not None:
                 raise CommandRefusedError("a stream is already running; stop_stream() first")
             self._setpoint_rad = np.array(self._setpoint_counts, dtype=float) / self._counts_per_rad
@@ -99,6 +102,26 @@ class SetpointCycle:
                 self._stream_done.set()
 
 
+    def _follows_stream(self, j: int) -> bool:
+        """Joint ``j`` takes the stream's set-points now: enabled, in its
+        configured mode, not homing, and in IP mode with bit 12 "ip mode active"."""
+        mode = self._operating_mode[j]
+        return (
+            self._state(j) == PowerState.OPERATION_ENABLED
+            and self._mode_display[j] == mode
+            and self._mode[j] == mode
+            and not self._homing_start[j]
+            and (mode != cia402.MODE_IP or cia402.ip_mode_active(self._statusword[j]))
+        )
+
+    def _mode_ready(self, j: int) -> bool:
+        """The commanded mode is in effect as far as enable() waits for it:
+        in IP mode the drive reports "ip mode active" (statusword bit 12);
+        CSP and homing need nothing beyond operation enabled."""
+        if self._mode[j] != cia402.MODE_IP:
+            return True
+        return self._mode_display[j] == cia402.MODE_IP and cia402.ip_mode_active(self._statusword[j])
+
     # ----------------------------------------------------------- cycle thread
     def _real_period_s(self) -> float:
         speed = float(getattr(self.clock, "speed", 1.0) or 1.0)
@@ -130,14 +153,11 @@ class SetpointCycle:
         if source is not None:
             self._step_stream(source)
         with self._lock:
-            # Joints that do not follow CSP targets track their actual position,
-            # so enabling or switching back to CSP never makes a jump.
+            # Joints that do not follow set-points (disabled, homing, IP not yet
+            # active) track their actual position, so enabling or switching back
+            # to the configured mode never makes a jump.
             for j in range(len(self.joint_names)):
-                if (
-                    self._state(j) != PowerState.OPERATION_ENABLED
-                    or self._mode_display[j] != cia402.MODE_CSP
-                    or self._mode[j] != cia402.MODE_CSP
-                ):
+                if not self._follows_stream(j):
                     self._setpoint_counts[j] = self._position_counts[j]
             frames = self._frames()
         self.cycles += 1
@@ -165,6 +185,16 @@ class SetpointCycle:
                     error = DeviceFaultError(f"joints left operation enabled during stream: {', '.join(lost)}",
                                              device=self.device)
                 self._abort_stream(error)
+                return
+            inactive = [
+                self.joint_names[j]
+                for j in range(len(self.joint_names))
+                if self._operating_mode[j] == cia402.MODE_IP and not self._follows_stream(j)
+            ]
+            if inactive:
+                self._abort_stream(DeviceFaultError(
+                    f"IP mode no longer active (statusword bit 12) during stream: {', '.join(inactive)}",
+                    device=self.device))
                 return
             cycle = self._stream_cycle
             t_s = self.clock.now() - self._stream_t0

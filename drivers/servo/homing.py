@@ -27,7 +27,8 @@ class DriveHoming:
 
         Writes 0x6098 (method), 0x607C (home offset) and 0x6099:01 (search
         speed), switches to mode 6, raises controlword bit 4 and waits for
-        statusword bit 12 (attained) or bit 13 (error); then back to CSP.
+        statusword bit 12 (attained) or bit 13 (error); then back to the
+        joint's configured mode (CSP or IP).
         A quick stop, STO or disable during the search fails it at once
         (DeviceFaultError), not at ``timeout_s``.
         """
@@ -76,8 +77,9 @@ class DriveHoming:
         finally:
             with self._lock:
                 self._homing_start[j] = False
-                self._mode[j] = cia402.MODE_CSP
+                self._mode[j] = self._operating_mode[j]
         if failure is not None:
-            raise failure  # CSP is requested; the next cycles switch the drive back
-        self._wait(lambda: self._mode_display[j] == cia402.MODE_CSP, deadline, "back to CSP mode", [j], True)
+            raise failure  # the configured mode is requested; the next cycles switch the drive back
+        self._wait(lambda: self._mode_display[j] == self._operating_mode[j] and self._mode_ready(j), deadline,
+                   "back to the configured mode (CSP or IP)", [j], True)
         self.log.info("joint homed", joint=joint, method=method)

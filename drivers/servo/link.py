@@ -145,7 +145,9 @@ class ServoLink(SetpointCycle, DriveHoming, ABC):
         self._stop_request: list[int] | None = None
         # Commands, read by the cycle thread.
         self._desired = [PowerState.SWITCH_ON_DISABLED] * n
-        self._mode = [cia402.MODE_CSP] * n
+        # The streaming mode each drive is configured for (CSP or IP), and the mode commanded now.
+        self._operating_mode = [cia402.operation_mode(joint.operation_mode) for joint in self.config.joints]
+        self._mode = list(self._operating_mode)
         self._homing_start = [False] * n
         self._fault_reset_cycles = [0] * n
         self._setpoint_counts = [0] * n
@@ -256,7 +258,8 @@ class ServoLink(SetpointCycle, DriveHoming, ABC):
 
     # ----------------------------------------------------------------- power
     def enable(self, joints: Iterable[str] | None = None, timeout_s: float = 2.0) -> None:
-        """Bring ``joints`` (default all) to OPERATION_ENABLED in CSP mode."""
+        """Bring ``joints`` (default all) to OPERATION_ENABLED in their configured
+        mode (CSP, or IP with statusword bit 12 "ip mode active")."""
         indexes = self._joint_indexes(joints)
         deadline = time.monotonic() + self._check_timeout(timeout_s)
         with self._lock:
@@ -273,7 +276,7 @@ class ServoLink(SetpointCycle, DriveHoming, ABC):
                 self._desired[j] = PowerState.OPERATION_ENABLED
             self._stop_request = None
         self._wait(
-            lambda: all(self._state(j) == PowerState.OPERATION_ENABLED for j in indexes),
+            lambda: all(self._state(j) == PowerState.OPERATION_ENABLED and self._mode_ready(j) for j in indexes),
             deadline,
             "operation enabled",
             indexes,
@@ -437,6 +440,8 @@ class ServoLink(SetpointCycle, DriveHoming, ABC):
                 controlword = cia402.step_toward(self._state(j), self._desired[j])
                 if self._homing_start[j] and controlword == cia402.CONTROLWORD_ENABLE_OPERATION:
                     controlword |= cia402.CONTROLWORD_HOMING_START
+                elif self._state(j) == PowerState.OPERATION_ENABLED and self._mode_display[j] == self._mode[j]:
+                    controlword = cia402.operation_controlword(controlword, self._mode[j])
             frames.append((controlword, self._setpoint_counts[j], self._mode[j]))
         return frames
 

@@ -11,6 +11,16 @@ The transport (``sim_backends.canopen.ports``) calls :meth:`DriveSet.handle`
 for each received frame and :meth:`DriveSet.tick` every millisecond or so;
 frames go out through the ``send(cob_id, data)`` callback.
 
+Modes: CSP (0x6060 = 8: the target 0x607A of the last RPDO1 takes effect at
+SYNC), interpolated position (7: the same at SYNC for the data record
+0x60C1:01, while controlword bit 4 "enable ip mode" is set; statusword bit
+12 "ip mode active"; linear interpolation 0x60C0 = 0 only, any other
+sub-mode is refused with an SDO abort; one record, no input buffer) and
+homing (6).  In both position modes the demand goes linearly from the
+previous set-point to the new one over the interpolation period 0x60C2
+(:meth:`sim_backends.plant.arm.Arm.set_target`), and the plant checks the
+following error (0x6065) against that demand the same way.
+
 Time: communication timing (heartbeat producer/consumer) is REAL time, like
 the master's; motion (CSP targets per SYNC, the arm's dynamics) is PLANT
 time.  So a plant clock running K× faster keeps heartbeats valid while one
@@ -43,6 +53,8 @@ ABORT_STATE = 0x08000022  # data cannot be transferred because of the device sta
 
 DEFAULT_DRIVE_FAULT_CODE = 0x2310  # continuous over-current (CiA 402 error code)
 _NMT_BYTE = {"pre": c.HEARTBEAT_PRE_OPERATIONAL, "op": c.HEARTBEAT_OPERATIONAL, "stopped": c.HEARTBEAT_STOPPED}
+_MODES = (c.MODE_CSP, c.MODE_IP, c.MODE_HOMING)  # modes of operation (0x6060) the drives implement
+_IP_RECORD_ENTRY = c.mapping_entry(c.INTERPOLATION_DATA_RECORD, 1, 32)
 _FORMATS = {"u8": "<B", "i8": "<b", "u16": "<H", "i16": "<h", "u32": "<I", "i32": "<i"}
 
 
@@ -61,6 +73,8 @@ class SimDrive:
         self.last_controlword = 0
         self.rpdo_target_counts = 0
         self.mode = c.MODE_CSP
+        self.ip_active = False  # IP mode: enabled, mode 7 and controlword bit 4 set
+        self.ip_record_counts = 0  # 0x60C1:01, the interpolation data record
         self.homing_active = False
         self.homing_attained = False
         self.homing_error = False
@@ -164,7 +178,11 @@ class DriveSet:
         if d.nmt != "op" or not d.pdo_enabled(c.RPDO1_COMMUNICATION) or len(data) != c.RPDO1_SIZE:
             return
         controlword, target, mode = struct.unpack("<Hib", data)
-        d.rpdo_target_counts = target
+        # The 32-bit field goes to the object the master mapped there (0x607A or 0x60C1:01).
+        if d.values[(c.RPDO1_MAPPING, 2)] == _IP_RECORD_ENTRY:
+            d.ip_record_counts = target
+        else:
+            d.rpdo_target_counts = target
         with self.plant.lock:
             self._set_mode(d, mode)
             self._apply_controlword(d, controlword)
@@ -183,9 +201,13 @@ class DriveSet:
                 j = d.joint
                 if sto and d.power_state == PowerState.OPERATION_ENABLED:
                     self._enter(d, PowerState.QUICK_STOP_ACTIVE)  # STO before any new target
-                if d.power_state == PowerState.OPERATION_ENABLED and d.mode == c.MODE_CSP:
-                    # CSP: the target of the last RPDO takes effect at this SYNC.
-                    new_target = d.rpdo_target_counts / d.counts_per_rad + arm.encoder_zero_rad[j]
+                if d.power_state == PowerState.OPERATION_ENABLED and (
+                    d.mode == c.MODE_CSP or (d.mode == c.MODE_IP and d.ip_active)
+                ):
+                    # CSP: the target of the last RPDO takes effect at this SYNC;
+                    # IP (linear, CiA 402-2): the data record received before it.
+                    counts = d.rpdo_target_counts if d.mode == c.MODE_CSP else d.ip_record_counts
+                    new_target = counts / d.counts_per_rad + arm.encoder_zero_rad[j]
                     # As a real CSP drive: ramp to the new target over the
                     # interpolation period 0x60C2 (the master's cycle), then hold;
                     # not over the measured time between SYNCs, which jitters with
@@ -211,6 +233,8 @@ class DriveSet:
         word = c.encode_state(d.power_state) | c.STATUS_REMOTE
         if abs(arm.target_rad[j] - arm.position_rad[j]) < 1e-3 and abs(arm.velocity_rad_s[j]) < 1e-2:
             word |= c.STATUS_TARGET_REACHED
+        if d.mode == c.MODE_IP and d.ip_active:
+            word |= c.STATUS_IP_MODE_ACTIVE
         if d.mode == c.MODE_HOMING:
             if d.homing_attained:
                 word |= c.STATUS_HOMING_ATTAINED
@@ -232,9 +256,10 @@ class DriveSet:
         return self._sto  # refreshed every tick and every SYNC
 
     def _set_mode(self, d: SimDrive, mode: int) -> None:
-        if mode == d.mode or mode not in (c.MODE_CSP, c.MODE_HOMING):
+        if mode == d.mode or mode not in _MODES:
             return
         d.mode = mode
+        d.ip_active = False
         d.homing_active = d.homing_attained = d.homing_error = False
         if d.power_state == PowerState.OPERATION_ENABLED:
             self._hold(d)
@@ -243,7 +268,7 @@ class DriveSet:
         """Follow the present position (no jump on enable or mode change)."""
         arm, j = self.arm, d.joint
         arm.hold(j)
-        d.rpdo_target_counts = round(arm.measured_rad()[j] * d.counts_per_rad)
+        d.rpdo_target_counts = d.ip_record_counts = round(arm.measured_rad()[j] * d.counts_per_rad)
 
     def _apply_controlword(self, d: SimDrive, controlword: int) -> None:
         previous = d.last_controlword
@@ -262,6 +287,12 @@ class DriveSet:
         new = c.apply_command(state, command, enable_allowed=not self._sto_active() and self.arm.power)
         if new != state:
             self._enter(d, new)
+        ip_wanted = (d.power_state == PowerState.OPERATION_ENABLED and d.mode == c.MODE_IP
+                     and bool(controlword & c.CONTROLWORD_ENABLE_IP_MODE))
+        if ip_wanted != d.ip_active:
+            d.ip_active = ip_wanted  # bit 4 edge: start (or halt) interpolating from the present position
+            if d.power_state == PowerState.OPERATION_ENABLED:
+                self._hold(d)
         if (
             d.power_state == PowerState.OPERATION_ENABLED
             and d.mode == c.MODE_HOMING
@@ -273,6 +304,7 @@ class DriveSet:
     def _enter(self, d: SimDrive, new: PowerState) -> None:
         arm, j = self.arm, d.joint
         d.power_state = new
+        d.ip_active = False  # bit 4 must be set again once operation is enabled
         d.transitions.append((self.syncs, new, time.monotonic()))
         if new == PowerState.OPERATION_ENABLED:
             self._hold(d)
@@ -288,6 +320,7 @@ class DriveSet:
             return
         d.error_code = code
         d.power_state = PowerState.FAULT
+        d.ip_active = False
         d.transitions.append((self.syncs, PowerState.FAULT, time.monotonic()))
         self.arm.mode[d.joint] = arm_module.MODE_OFF
         d.homing_active = False
@@ -339,6 +372,7 @@ class DriveSet:
                         d.power_state = PowerState.SWITCH_ON_DISABLED
                         d.error_code = 0
                         d.mode = c.MODE_CSP
+                        d.ip_active = False
                     self.boot()
                 return
             if not self._powered:
@@ -415,6 +449,8 @@ class DriveSet:
             return d.last_controlword
         if index == c.TARGET_POSITION:
             return d.rpdo_target_counts
+        if index == c.INTERPOLATION_DATA_RECORD and subindex == 1:
+            return d.ip_record_counts
         if index == c.BRAKE_ENGAGED:
             return int(bool(self.arm.brake_engaged[j]))
         if index == c.DIGITAL_OUTPUTS:
@@ -442,22 +478,29 @@ class DriveSet:
             return c.sdo_abort(index, subindex, ABORT_LENGTH)
         value = struct.unpack(_FORMATS[entry.data_type], raw)[0]
         if index in (c.RPDO1_MAPPING, c.TPDO1_MAPPING, c.TPDO2_MAPPING):
-            layout = {c.RPDO1_MAPPING: c.RPDO1_LAYOUT, c.TPDO1_MAPPING: c.TPDO1_LAYOUT,
-                      c.TPDO2_MAPPING: c.TPDO2_LAYOUT}[index]
-            # The drive implements one fixed layout per PDO; the master may
-            # clear and rewrite it (CiA 301 mapping procedure), nothing else.
-            if subindex == 0 and value not in (0, len(layout)):
+            layouts = {c.RPDO1_MAPPING: (c.RPDO1_LAYOUT, c.RPDO1_LAYOUT_IP), c.TPDO1_MAPPING: (c.TPDO1_LAYOUT,),
+                       c.TPDO2_MAPPING: (c.TPDO2_LAYOUT,)}[index]
+            # The drive implements fixed layouts per PDO (RPDO1: the CSP or the
+            # IP one); the master may clear and rewrite it (CiA 301 mapping
+            # procedure), nothing else.
+            size = len(layouts[0])
+            if subindex == 0 and value not in (0, size):
                 return c.sdo_abort(index, subindex, ABORT_MAPPING)
-            if subindex >= 1 and subindex <= len(layout) and value != c.mapping_entry(*layout[subindex - 1]):
+            if 1 <= subindex <= size and value not in {c.mapping_entry(*layout[subindex - 1]) for layout in layouts}:
                 return c.sdo_abort(index, subindex, ABORT_MAPPING)
         if index == c.CONTROLWORD:
             self._apply_controlword(d, value)
         elif index == c.MODES_OF_OPERATION:
-            if value not in (c.MODE_CSP, c.MODE_HOMING):
+            if value not in _MODES:
                 return c.sdo_abort(index, subindex, ABORT_RANGE)
             self._set_mode(d, value)
+        elif index == c.INTERPOLATION_SUB_MODE_SELECT:
+            if value != c.IP_SUB_MODE_LINEAR:
+                return c.sdo_abort(index, subindex, ABORT_RANGE)  # linear interpolation only
         elif index == c.TARGET_POSITION:
             d.rpdo_target_counts = value
+        elif index == c.INTERPOLATION_DATA_RECORD:
+            d.ip_record_counts = value
         elif index == c.FOLLOWING_ERROR_WINDOW:
             self.arm.following_window_rad[d.joint] = value / d.counts_per_rad
         elif index == c.PRODUCER_HEARTBEAT_TIME:

@@ -2,7 +2,9 @@
 
 Backends: the CANopen link on python-can's virtual bus and on SLCAN over a
 pty (both in this process), and the servo streamer process
-(``backend: streamer``, spawned by the link) on SLCAN over a pty.
+(``backend: streamer``, spawned by the link) on SLCAN over a pty.  The
+contract suite also runs on the virtual bus with every joint in interpolated
+position mode (``virtual-ip``); the slower runs stay CSP.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from dataclasses import dataclass
 
 import pytest
 
+from drivers.servo import cia402
 from drivers.servo.canopen_link import CanopenServoLink
 from drivers.servo.config import ServoConfig
 from drivers.servo.streamer.client import StreamerServoLink
@@ -37,6 +40,10 @@ class Rig:
     transport: str
     folder: str | None = None  # the streamer's socket folder
 
+    def mode(self, name: str) -> int:
+        """The joint's configured streaming mode (0x6060): CSP or IP."""
+        return cia402.operation_mode(self.link.config.joints[self.link.joint_names.index(name)].operation_mode)
+
     @property
     def period_s(self) -> float:
         return self.link.config.period_s
@@ -54,7 +61,15 @@ class Rig:
         raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
-def make_rig(transport: str, arm: Arm | None = None, **overrides) -> Rig:
+def joints_in_modes(modes) -> list[dict]:
+    """The default joints, S1..W2 in ``modes`` ("csp"/"ip" each, or one for all)."""
+    modes = [modes] * 7 if isinstance(modes, str) else list(modes)
+    return [{**joint.model_dump(), "operation_mode": mode} for joint, mode in zip(ServoConfig().joints, modes)]
+
+
+def make_rig(transport: str, arm: Arm | None = None, *, operation_modes="csp", **overrides) -> Rig:
+    if operation_modes != "csp":
+        overrides.setdefault("joints", joints_in_modes(operation_modes))
     config = ServoConfig(channel=f"test-servo-{uuid.uuid4().hex[:8]}", period_s=PERIOD_S[transport],
                          **{**TEST_TIMING, **overrides})
     plant = Plant()
@@ -79,12 +94,14 @@ def close_rig(rig: Rig) -> None:
         shutil.rmtree(rig.folder, ignore_errors=True)
 
 
-@pytest.fixture(params=["virtual", "slcan", "streamer"])
+@pytest.fixture(params=["virtual", "virtual-ip", "slcan", "streamer"])
 def rig(request):
-    """Connected link over each transport (the contract suite's parameter)."""
+    """Connected link over each transport (the contract suite's parameter);
+    ``virtual-ip``: the virtual bus with every joint in IP mode."""
     marker = request.node.get_closest_marker("arm")
     arm = Arm(**marker.kwargs) if marker else None
-    rig = make_rig(request.param, arm)
+    transport, _, mode = request.param.partition("-")
+    rig = make_rig(transport, arm, operation_modes=mode or "csp")
     try:
         rig.link.connect()
         yield rig

@@ -1,4 +1,5 @@
-"""The ServoLink contract, run over every backend (virtual bus, SLCAN on a pty)."""
+"""The ServoLink contract, run over every backend (virtual bus, SLCAN on a pty,
+the streamer process) and, on the virtual bus, with every joint in IP mode."""
 
 from __future__ import annotations
 
@@ -24,7 +25,7 @@ def test_connect_reports_seven_disabled_joints_with_brakes(rig):
     assert list(states) == ["S1", "S2", "S3", "E1", "E2", "W1", "W2"]
     assert [s.node for s in states.values()] == [1, 2, 3, 4, 5, 6, 7]
     assert all(s.power_state == PowerState.SWITCH_ON_DISABLED for s in states.values())
-    assert all(s.brake_engaged and s.connected and s.mode == cia402.MODE_CSP for s in states.values())
+    assert all(s.brake_engaged and s.connected and s.mode == rig.mode(name) for name, s in states.items())
     assert np.allclose(rig.link.positions_rad(), _true_positions(rig), atol=1e-4)
 
 
@@ -208,7 +209,7 @@ def test_homing_on_the_switch_makes_the_position_valid(rig):
     link.enable(timeout_s=5.0)
     link.home("S1", method=cia402.HOMING_ON_SWITCH, speed_rad_s=0.5, timeout_s=10.0)
     state = link.states()["S1"]
-    assert state.homed and state.mode == cia402.MODE_CSP and state.power_state == PowerState.OPERATION_ENABLED
+    assert state.homed and state.mode == rig.mode("S1") and state.power_state == PowerState.OPERATION_ENABLED
     rig.wait_for(lambda: abs(link.positions_rad()[0] - _true_positions(rig)[0]) < 2e-3, what="S1 reads true angle")
     assert abs(_true_positions(rig)[0]) < 0.02  # it went to the switch at 0
 
