@@ -249,13 +249,14 @@ def model_table(trials: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def write_doc(doc: Path, generated: str) -> None:
-    text = doc.read_text() if doc.exists() else f"# Calibration\n\n{BEGIN}\n{END}\n"
-    if text.count(BEGIN) != 1 or text.count(END) != 1 or text.index(BEGIN) > text.index(END):
-        raise SystemExit(f"{doc}: expected one line {BEGIN!r} and, below it, one line {END!r}")
-    head, _, rest = text.partition(BEGIN)
-    _, _, tail = rest.partition(END)
-    doc.write_text(f"{head}{BEGIN}\n{generated}\n{END}{tail}")
+def write_doc(doc: Path, generated: str, begin: str = BEGIN, end: str = END) -> None:
+    """Replace the part of ``doc`` between the lines ``begin`` and ``end`` with ``generated``."""
+    text = doc.read_text() if doc.exists() else f"# Calibration\n\n{begin}\n{end}\n"
+    if text.count(begin) != 1 or text.count(end) != 1 or text.index(begin) > text.index(end):
+        raise SystemExit(f"{doc}: expected one line {begin!r} and, below it, one line {end!r}")
+    head, _, rest = text.partition(begin)
+    _, _, tail = rest.partition(end)
+    doc.write_text(f"{head}{begin}\n{generated}\n{end}{tail}")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -111,3 +111,26 @@ def calibrate_hand_eye(pairs: list[PairDetections], cams: CamerasConfig, T_flang
     rotation, translation = board_pose_spread(solution.T_base_board, per_pair, centre_B)
     return HandEyeResult(used, solution, np.asarray(T_base_hand), np.asarray(T_L_board), left_rms, right_rms,
                          rotation, translation, T_L_R)
+
+
+def refine_jointly(result: HandEyeResult, cams: CamerasConfig) -> tuple[CamerasConfig, float]:
+    """The final joint refinement of a hand–eye result (:func:`refine_all`: both cameras'
+    intrinsics, the rig, T_hand_L and T_base_board over every corner of its pairs), from
+    ``cams`` (the intrinsics and rig the hand–eye step held) and the result; returns the
+    cameras file with all of them new and the reprojection RMS (px)."""
+    from cellctl.calibration.geometry import intrinsics_to_K_dist
+    from cellctl.calibration.refinement import refine_all
+
+    left = Observations.stack([p.left for p in result.pairs])
+    right = Observations.stack([p.right for p in result.pairs])
+    solution = refine_all(left, right, K_dist_to_intrinsics(cams.left.K_array, cams.left.dist_array),
+                          K_dist_to_intrinsics(cams.right.K_array, cams.right.dist_array), invert(result.T_L_R),
+                          result.T_base_hand, result.solution.T_hand_L, result.solution.T_base_board)
+    data = cams.model_dump()
+    for side, intrinsics in (("left", solution.intrinsics_left), ("right", solution.intrinsics_right)):
+        K, dist = intrinsics_to_K_dist(intrinsics)
+        data[side].update(K=K.tolist(), dist=np.asarray(dist).ravel().tolist())
+    data["left"]["T_hand_cam"] = solution.T_hand_L.tolist()
+    data["right"]["T_hand_cam"] = (solution.T_hand_L @ invert(solution.T_R_L)).tolist()
+    both = np.concatenate([solution.residuals_left, solution.residuals_right])
+    return CamerasConfig.model_validate(data), float(np.sqrt(np.mean((both ** 2).sum(axis=1))))

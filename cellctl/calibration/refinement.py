@@ -172,3 +172,50 @@ def refine_board_pose(left, right, intrinsics_left: np.ndarray, intrinsics_right
 
     result = least_squares(residuals, np.zeros(6), x_scale="jac", method="trf", **_TOLERANCES, max_nfev=100)
     return perturbed(T0, result.x)[0]
+
+
+@dataclass(frozen=True)
+class JointSolution:
+    intrinsics_left: np.ndarray   # (9,)
+    intrinsics_right: np.ndarray  # (9,)
+    T_R_L: np.ndarray             # 4×4 left-camera coordinates → right-camera coordinates
+    T_hand_L: np.ndarray          # 4×4 left camera in Σ_H
+    T_base_board: np.ndarray      # 4×4
+    residuals_left: np.ndarray    # (N_L, 2) px
+    residuals_right: np.ndarray
+    std: np.ndarray               # (36,): intrinsics left, right, then δ of rig, hand, board
+
+
+def refine_all(left: Observations, right: Observations, intrinsics_left: np.ndarray,
+               intrinsics_right: np.ndarray, T_R_L: np.ndarray, T_base_hand: np.ndarray,
+               T_hand_L: np.ndarray, T_base_board: np.ndarray) -> JointSolution:
+    """Everything a fixed board seen from a moving hand constrains, in one problem: both
+    cameras' intrinsics, the rig, T_hand_L and T_base_board, every view placed by its known
+    hand pose (``T_base_hand``, (n, 4, 4)): p_L = (T_base_hand · T_hand_L)⁻¹ · T_base_board · p_B,
+    p_R = T_R_L · p_L.  Unlike the stereo refinement no view has a pose of its own, so the
+    arm's poses constrain the intrinsics too."""
+    T_hand_base = np.array([invert(T) for T in T_base_hand])
+    T0 = np.array([T_R_L, T_hand_L, T_base_board], np.float64)
+    x0 = np.concatenate([intrinsics_left, intrinsics_right, np.zeros(18)])
+
+    def board_in_left(T: np.ndarray, obs: Observations) -> np.ndarray:
+        in_base = transform_points(T[2], obs.object_points)
+        return transform_points(invert(T[1]), transform_per_view(T_hand_base, obs.view, in_base))
+
+    def residuals(x: np.ndarray) -> np.ndarray:
+        T = perturbed(T0, x[18:])
+        r_left = project(x[0:9], board_in_left(T, left)) - left.image_points
+        r_right = project(x[9:18], transform_points(T[0], board_in_left(T, right))) - right.image_points
+        return np.concatenate([r_left.ravel(), r_right.ravel()])
+
+    n_left = 2 * len(left.view)
+    sparsity = np.ones((n_left + 2 * len(right.view), x0.size), dtype=np.int8)
+    sparsity[:n_left, 9:18] = 0       # the left corners do not depend on the right intrinsics
+    sparsity[:n_left, 18:24] = 0      # nor on the rig
+    sparsity[n_left:, 0:9] = 0
+    result = least_squares(residuals, x0, jac_sparsity=sparsity, x_scale="jac", method="trf", **_TOLERANCES,
+                           max_nfev=200)
+    r = residuals(result.x)
+    T = perturbed(T0, result.x[18:])
+    return JointSolution(result.x[0:9].copy(), result.x[9:18].copy(), T[0], T[1], T[2],
+                         r[:n_left].reshape(-1, 2), r[n_left:].reshape(-1, 2), _standard_deviations(result))

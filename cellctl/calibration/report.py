@@ -172,3 +172,16 @@ def camera_change(old, new) -> dict:
                   "baseline_mm": {"old": round(float(np.linalg.norm(rig_old[:3, 3])), 4),
                                   "new": round(float(np.linalg.norm(rig_new[:3, 3])), 4)}}
     return out
+
+
+def calibration_errors(truth, cams) -> dict:
+    """How far ``cams`` lies from ``truth`` (both CamerasConfig): the worst focal length
+    error of both cameras (%), the worst principal point error (px), and the rig's and the
+    left camera's pose on the hand (rotation °, translation mm)."""
+    change = camera_change(truth, cams)
+    sides = (change["left"], change["right"])
+    return {"focal_pct": max(abs(s[k]["change_pct"]) for s in sides for k in ("fx", "fy")),
+            "pp_px": max(abs(s[k]["change"]) for s in sides for k in ("cx", "cy")),
+            "rig_deg": change["rig"]["rotation_deg"], "rig_mm": change["rig"]["translation_mm"],
+            "hand_deg": change["left"]["T_hand_cam"]["rotation_deg"],
+            "hand_mm": change["left"]["T_hand_cam"]["translation_mm"]}

@@ -17,10 +17,12 @@ starts one :class:`CalibrationRun` at a time, in its own thread (``cellctl-calib
    ``board.yaml``, ``flange_to_hand.json``): ``cellctl calibrate stereo`` and
    ``hand-eye`` give the same result from them offline.  A pose whose pair cannot be
    grabbed or where the board is not found in both images is dropped with the reason;
-2. **calibrate**: ``calibrate stereo`` from the current file, then ``calibrate
-   hand-eye`` from its result (the commands' own code), the candidate
-   ``cameras.yaml`` in the run's folder, its figures and the change against the
-   current file (:func:`cellctl.calibration.report.camera_change`).
+3. **calibrate**: ``calibrate stereo`` from the current file, then ``calibrate
+   hand-eye`` from its result (the commands' own code), then one joint refinement
+   of everything (:func:`cellctl.calibration.hand_eye.refine_jointly`: the views
+   are placed by the arm's poses, so they pin down the intrinsics too); the
+   candidate ``cameras.yaml`` in the run's folder, its figures and the change
+   against the current file (:func:`cellctl.calibration.report.camera_change`).
 
 :meth:`CalibrationRuns.install` puts a finished run's candidate in place of the
 current file, once, and only while that file is still the one the run started
@@ -67,6 +69,9 @@ MOVE_WAIT_S = 300.0
 AT_POSE_RAD = 5e-5
 AT_REST_RAD_S = 2e-4
 AT_POSE_WAIT_S = 20.0
+#: The moves between poses at this fraction of the jog speed: slow enough that a stalled
+#: servo cycle on a loaded machine stays inside the following-error window.
+MOVE_SPEED_FRACTION = 0.5
 #: Grabs of one pose before it is dropped because the arm moved during the grab.
 GRAB_TRIES = 3
 STATES = ("planning", "moving", "calibrating", "done", "failed", "installed")
@@ -226,6 +231,7 @@ class CalibrationRun:
                 cv2.imwrite(str(self.folder / name), getattr(frame, "image", frame))
             lines.append(json.dumps({"left": names[0], "right": names[1],
                                      "T_base_flange": np.round(T_base_flange, 9).tolist()}))
+            (self.folder / "pairs.jsonl").write_text("\n".join(lines) + "\n")  # a failed run keeps its pairs
             detections = [detector.detect(getattr(frame, "image", frame)) for frame in (left, right)]
             missing = [f"{why} in the {side} image" for side, (d, why) in zip(("left", "right"), detections)
                        if d is None]
@@ -236,7 +242,6 @@ class CalibrationRun:
             self._say(f"{label}: pair captured, the board found in both images "
                       f"({len(detections[0][0])} and {len(detections[1][0])} corners)",
                       pairs_captured=len(found))
-        (self.folder / "pairs.jsonl").write_text("\n".join(lines) + ("\n" if lines else ""))
         return found
 
     def _grab_at_rest(self, pose, label: str) -> tuple[Any, Any, np.ndarray]:
@@ -278,7 +283,8 @@ class CalibrationRun:
             ended.set()
 
         goal_deg = np.degrees(pose.joints_rad)
-        self.motion.move_joints(goal_deg, f"calibrate run: move to {label}", done)
+        self.motion.move_joints(goal_deg, f"calibrate run: move to {label}", done,
+                                max_speed_fraction=MOVE_SPEED_FRACTION)
         if not ended.wait(MOVE_WAIT_S):
             self.motion.abort()
             raise SupervisorError(f"calibrate run: the move to {label} did not end; the arm was stopped")
@@ -287,12 +293,12 @@ class CalibrationRun:
 
     def _calibrate(self, pairs: list) -> None:
         from cellctl.calibration.files import write_cameras
-        from cellctl.calibration.hand_eye import calibrate_hand_eye
+        from cellctl.calibration.hand_eye import calibrate_hand_eye, refine_jointly
         from cellctl.calibration.report import camera_change, camera_warnings, hand_motion_warnings
         from cellctl.calibration.stereo import calibrate_stereo
         from cellctl.calibration.views import DropLog
 
-        self._say(f"calibrating from {len(pairs)} pairs: stereo, then hand-eye", state="calibrating")
+        self._say(f"calibrating from {len(pairs)} pairs: stereo, hand-eye, then both jointly", state="calibrating")
         dropped = DropLog()
         total = self.poses
         stereo = calibrate_stereo(pairs, self.cameras, dropped, total)
@@ -300,7 +306,7 @@ class CalibrationRun:
         centre_B = 0.5 * self.board.square_mm * np.array([self.board.squares_x, self.board.squares_y, 0.0])
         hand_eye = calibrate_hand_eye(list(stereo.pairs), after_stereo, self.kin.tool_matrix("hand"), dropped,
                                       total, centre_B)
-        new = hand_eye.cameras(after_stereo)
+        new, joint_rms = refine_jointly(hand_eye, after_stereo)
         warnings = []
         sol = stereo.solution
         for side, camera, detections, poses in (
@@ -313,7 +319,7 @@ class CalibrationRun:
         when = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
         write_cameras(candidate, new, f"Written by 'cellctl calibrate run' ({self.id}) from {len(hand_eye.pairs)} "
                                       f"pairs (stereo RMS {stereo.rms_px:.3f} px, hand-eye RMS "
-                                      f"{hand_eye.rms_px:.3f} px), {when}.")
+                                      f"{hand_eye.rms_px:.3f} px, joint RMS {joint_rms:.3f} px), {when}.")
         result = {
             "pairs_used": len(hand_eye.pairs), "pairs_captured": len(pairs), "poses": total,
             "dropped": [d.as_dict() for d in dropped.items],
@@ -322,6 +328,7 @@ class CalibrationRun:
             "hand_eye": {"rms_px": hand_eye.rms_px, "rotation_residual_deg": hand_eye.rotation_residual_deg,
                          "translation_residual_mm": hand_eye.translation_residual_mm,
                          "T_base_board": np.round(hand_eye.solution.T_base_board, 6).tolist()},
+            "joint": {"rms_px": joint_rms},
             "warnings": warnings,
             "change": camera_change(self.cameras, new),
             "cameras": new.model_dump(),

@@ -221,10 +221,11 @@ class LinkMotion:
             self._start_worker("moving", what, lambda: self.jogger.step_cartesian(
                 translation_mm, rotation_rad, frame=frame, timeout_s=STEP_TIMEOUT_S), done)
 
-    def move_joints(self, goal_deg, what: str, done: Done) -> None:
+    def move_joints(self, goal_deg, what: str, done: Done, *, max_speed_fraction: float = 1.0) -> None:
         """A joint move of the homed arm to ``goal_deg`` (S1..W2) at manual speed (the tool at
-        most ``jog.manual_tool_speed_max_mm_s``); the soft limits and the safe volume are checked
-        over the whole move before anything moves (a refusal raises here, nothing moved)."""
+        most ``jog.manual_tool_speed_max_mm_s``, the joints at most ``max_speed_fraction`` of
+        the jog speed); the soft limits and the safe volume are checked over the whole move
+        before anything moves (a refusal raises here, nothing moved)."""
         goal = np.radians(np.asarray(goal_deg, dtype=float))
         if goal.shape != (len(self.arm.joint_names),) or not np.all(np.isfinite(goal)):
             raise SupervisorError(f"{what} refused: {len(self.arm.joint_names)} finite joint angles needed")
@@ -232,7 +233,8 @@ class LinkMotion:
             self._refuse_if_busy(what)
             self._require_enabled(what)
             q0 = np.asarray(self.link.positions_rad(), dtype=float)
-            move = self.jogger._manual_speed(lambda f: plan_joint_move(self.arm, q0, goal, speed_fraction=f))
+            move = self.jogger._manual_speed(
+                lambda f: plan_joint_move(self.arm, q0, goal, speed_fraction=f * max_speed_fraction))
             executor = MotionExecutor(self.link, self.arm, self.workspace)
             executor.check(move)  # limits, safe volume, homed: refused before anything moves
             self._aborted.clear()

@@ -129,3 +129,12 @@ def test_a_bad_camera_error_names_the_choices(spec):
 
     with pytest.raises(ConfigError, match="camera_error: camera error must be none, realistic or a seed"):
         model_from_data({"camera_error": spec}, SimSection, source="cell.sim.yaml")
+
+
+def test_sim_up_refuses_a_bad_camera_error():
+    from typer.testing import CliRunner
+
+    from cellctl.cli import app
+
+    result = CliRunner().invoke(app, ["sim", "up", "--camera-error", "lots"])
+    assert result.exit_code == 2 and "--camera-error: must be none, realistic or a seed" in result.output

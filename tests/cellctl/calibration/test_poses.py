@@ -107,3 +107,42 @@ def test_the_plan_command_refuses_bad_input_in_one_line(scene, tmp_path, capsys,
     code, _, err = run(capsys, "calibrate", "plan", "--board", scene.board, "--cameras", NOMINAL, *args, "--out", out)
     assert code == 2 and err.strip().count("\n") == 0 and expected in err, err
     assert not out.exists()
+
+
+def test_the_chain_of_calibrate_run_at_the_planned_poses(scene, plan):
+    """What ``calibrate run`` computes from its pairs, from the nominal file: stereo, hand-eye,
+    then the joint refinement, where the arm's poses place every view."""
+    from cellctl.calibration.detection import BoardDetector
+    from cellctl.calibration.hand_eye import calibrate_hand_eye, refine_jointly
+    from cellctl.calibration.poses import spread_evenly
+    from cellctl.calibration.report import calibration_errors
+    from cellctl.calibration.stereo import calibrate_stereo
+    from cellctl.calibration.views import DropLog, PairDetections
+
+    kin, _, nominal, poses, _ = plan
+    board = board_config()
+    detector = BoardDetector(board)
+    left, right = render_cameras(scene.truth)
+    pairs = []
+    for i, pose in enumerate(spread_evenly(poses, 10)):
+        images = [render_board(cam.with_pose(pose.T_base_hand @ T), board.cv_board, scene.truth.T_base_board,
+                               seed=900 + 2 * i + k)
+                  for k, (cam, T) in enumerate(((left, scene.truth.T_hand_left), (right, scene.truth.T_hand_right)))]
+        (dl, _), (dr, _) = detector.detect(images[0]), detector.detect(images[1])
+        pairs.append(PairDetections(f"pose {i + 1}", dl, dr, pose.T_base_flange))
+    dropped = DropLog()
+    stereo = calibrate_stereo(pairs, nominal, dropped, len(pairs))
+    after_stereo = stereo.cameras(nominal)
+    centre = 0.5 * board.square_mm * np.array([board.squares_x, board.squares_y, 0.0])
+    hand_eye = calibrate_hand_eye(list(stereo.pairs), after_stereo, kin.tool_matrix("hand"), dropped, len(pairs),
+                                  centre)
+    joint, rms = refine_jointly(hand_eye, after_stereo)
+    truth = load_cameras(scene.true_cameras)
+    before, after = calibration_errors(truth, nominal), calibration_errors(truth, joint)
+    assert len(dropped) == 0 and rms < 0.1
+    # Ten views of a 24-corner board from one side: the principal point and the rig are
+    # what such a set fixes least (measured 1.40 px, 0.11 deg / 0.74 mm).
+    assert after["focal_pct"] < 0.1 and after["pp_px"] < 2.0, (before, after)
+    assert after["rig_deg"] < 0.15 and after["rig_mm"] < 1.0, (before, after)
+    assert after["hand_deg"] < 0.15 and after["hand_mm"] < 0.5, (before, after)
+    assert all(after[k] < before[k] for k in before), (before, after)
