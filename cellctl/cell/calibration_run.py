@@ -74,7 +74,6 @@ AT_POSE_WAIT_S = 20.0
 MOVE_SPEED_FRACTION = 0.5
 #: Grabs of one pose before it is dropped because the arm moved during the grab.
 GRAB_TRIES = 3
-STATES = ("planning", "moving", "calibrating", "done", "failed", "installed")
 FINAL = ("done", "failed", "installed")
 
 

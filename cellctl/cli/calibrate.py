@@ -382,8 +382,7 @@ def plan(
                    "hand": figures, "warnings": warnings, "out": str(out)})
 
 
-# The run's states after which nothing changes but an install (cellctl.cell.calibration_run.FINAL).
-_RUN_FINAL = ("done", "failed", "installed")
+# How often the CLI reads the run's progress (the daemon's status), s.
 POLL_S = 0.5
 
 
@@ -429,6 +428,7 @@ def run_on_cell(
     import time
 
     from cellctl.calibration.board import load_board
+    from cellctl.cell.calibration_run import FINAL
     from cellctl.cli.common import parse_floats
     from cellctl.daemon.client import CommandFailedError, ControlClient, socket_path
 
@@ -460,7 +460,7 @@ def run_on_cell(
             for line in events[seen:]:
                 _say(out, line)
             seen = len(events)
-            if calibration.get("state") in _RUN_FINAL:
+            if calibration.get("state") in FINAL:
                 break
             if time.monotonic() > deadline:
                 raise CommandFailedError(f"calibrate run {run_id}: no result after {timeout_s:g} s "
