@@ -58,6 +58,7 @@ from drivers.servo.streamer.stopping import StopLimits
 LINK_METHODS = frozenset({"enable", "disable", "fault_reset", "home", "request_quick_stop", "unconfirmed_stops",
                           "quick_stop", "read_object"})
 TIMING_SAMPLES = 1 << 16
+TIMING_REPORT_S = 60.0  # how often the cycle's timing goes into the log
 
 
 def key_path(socket_path: str) -> str:
@@ -160,9 +161,13 @@ class StreamerServer:
 
     def serve(self) -> None:
         """Until :meth:`shutdown`: the orphan hold, and idle garbage collection."""
-        last_collect = time.monotonic()
+        last_collect = last_report = time.monotonic()
+        reported = self._interval_count
         while not self._done.wait(0.2):
             now = time.monotonic()
+            if now - last_report > TIMING_REPORT_S:  # off the hot path: the cycle's timing into the log
+                reported = self._report_timing(reported)
+                last_report = now
             with self._lock:
                 orphaned = self._owner is None and self._orphan_since is not None
                 if orphaned and now - self._orphan_since > self.settings.orphan_hold_s:
@@ -400,6 +405,23 @@ class StreamerServer:
                 gc.enable()
                 raise
             block.header[shared.H_RUNNING_GEN] = gen
+
+    def _report_timing(self, since: int) -> int:
+        """Log the cycle intervals since sample ``since`` (a warning when one exceeded two periods)."""
+        count = self._interval_count
+        n = min(count - since, TIMING_SAMPLES)
+        if n <= 0:
+            return count
+        indexes = np.arange(count - n, count) % TIMING_SAMPLES
+        ms = self._intervals[indexes] * 1000.0
+        fields = dict(cycles=int(n), p50_ms=round(float(np.median(ms)), 2),
+                      p99_ms=round(float(np.percentile(ms, 99)), 2), max_ms=round(float(ms.max()), 2),
+                      overruns=self.link.overruns)
+        if ms.max() > 2000.0 * self.config.period_s:
+            self.log.warning("servo cycle late", **fields)
+        else:
+            self.log.info("servo cycle timing", **fields)
+        return count
 
     def _timing(self, reset: bool = False) -> dict:
         count = min(self._interval_count, TIMING_SAMPLES)

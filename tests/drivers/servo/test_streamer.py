@@ -89,14 +89,17 @@ def test_decelerate_stream_ends_the_motion_under_control_before_its_end(streamer
     start = link.positions_rad()
     velocity = np.full(7, 0.3)
     link.start_stream(_ramp(start, velocity, 5.0))
-    time.sleep(0.5)
+    rig.wait_for(lambda: np.max(link.positions_rad() - start) > 0.1, what="the arm under way")
     assert link.stream_running
     link.decelerate_stream()
+    at_request = float(np.max(link.positions_rad() - start))
     assert link.wait_stream(timeout_s=5.0)
     assert link.stream_error is None  # a requested stop is not a failure
     rig.wait_for(lambda: np.all(np.abs(_true_velocity(rig)) < 1e-3), what="the arm at rest")
     travelled = float(np.max(link.positions_rad() - start))
-    assert 0.05 < travelled < 0.3 * 5.0 - 0.5  # it moved, and stopped well before the end
+    # It stopped soon after the request (0.3 rad/s brakes within a few hundredths of a radian;
+    # the margin is for a loaded machine), far short of the motion's end (1.5 rad).
+    assert at_request <= travelled < at_request + 0.3 < 1.5
     assert _no_drive_faulted(rig)
 
 
