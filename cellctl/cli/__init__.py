@@ -42,6 +42,7 @@ COMMAND_MODULES: list[str] = [
     "cellctl.cli.calibrate",
     "cellctl.cli.demo",
     "cellctl.cli.plant",
+    "cellctl.cli.hmi",
 ]
 
 for _name in COMMAND_MODULES:

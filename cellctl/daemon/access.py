@@ -11,7 +11,11 @@ Three groups, each including the rights of the ones below it:
                                  calibrate run / install
 ============================  ==========================================================
 
-root (uid 0) may do everything.  A caller in none of the groups gets no
+root (uid 0) may do everything.  The operator panel (``cellctl hmi``) runs as a
+user in :data:`HMI_GROUP`; only such a caller (or root) may send a request
+``on_behalf_of`` a user of the cell PC, which is then checked against *that
+user's* own groups (:func:`user_caller`), so the panel never grants more than
+the user has.  A caller in none of the groups gets no
 connection: the daemon sends one refusal line with the reason and closes.
 The caller is identified by the socket's ``SO_PEERCRED`` (uid, gid, pid, set by
 the kernel at ``connect()``, so it cannot be forged by the client) and its
@@ -58,6 +62,10 @@ GROUPS: dict[Level, str] = {
     Level.MAINT: "cellctl-maint",
 }
 
+#: The group of the operator panel's system user (``cellctl hmi``): only its callers may act on
+#: behalf of a user (``on_behalf_of``) and record panel logins.
+HMI_GROUP = "cellctl-hmi"
+
 # cmd → level needed; "mode" depends on the target mode (see required_level).
 COMMAND_LEVEL: dict[str, Level] = {
     "status": Level.VIEW,
@@ -86,6 +94,7 @@ COMMAND_LEVEL: dict[str, Level] = {
     "teach": Level.MAINT,
     "calibrate_run": Level.MAINT,
     "calibrate_install": Level.MAINT,
+    "login": Level.VIEW,  # a panel login for the audit log; HMI_GROUP only (the server checks)
 }
 MODE_LEVEL: dict[str, Level] = {"production": Level.OPERATOR, "maintenance": Level.MAINT, "manual": Level.MAINT}
 
@@ -134,6 +143,35 @@ def peer_credentials(sock: socket.socket) -> tuple[int, int, int]:
     return pid, uid, gid
 
 
+def may_act_for_others(caller: Caller) -> bool:
+    """True for root and the operator panel's group (:data:`HMI_GROUP`)."""
+    return caller.is_root or HMI_GROUP in caller.groups
+
+
+def user_caller(user: str, pid: int, groups_by_level: dict[Level, str] | None = None, *,
+                via: str = "") -> Caller:
+    """The cell PC's user ``user`` with *its own* groups and level, acting through process
+    ``pid`` (``via``: the channel, named in the audit log as ``"USER via hmi"``).
+    Raises KeyError when there is no such user."""
+    entry = pwd.getpwnam(user)
+    gids = set(os.getgrouplist(entry.pw_name, entry.pw_gid))
+    names = _group_names(gids)
+    uid = entry.pw_uid
+    level = Level.MAINT if uid == 0 else level_from_groups(names, groups_by_level)
+    return Caller(uid=uid, gid=entry.pw_gid, pid=pid, user=f"{user} via {via}" if via else user,
+                  groups=frozenset(names), level=level)
+
+
+def _group_names(gids: Iterable[int]) -> set[str]:
+    names = set()
+    for group_id in gids:
+        try:
+            names.add(grp.getgrgid(group_id).gr_name)
+        except KeyError:
+            continue
+    return names
+
+
 def identify(sock: socket.socket, groups_by_level: dict[Level, str] | None = None) -> Caller:
     """The caller behind ``sock`` with its groups and permission level."""
     pid, uid, gid = peer_credentials(sock)
@@ -145,11 +183,6 @@ def identify(sock: socket.socket, groups_by_level: dict[Level, str] | None = Non
     else:
         user = entry.pw_name
         gids = set(os.getgrouplist(user, entry.pw_gid)) | {gid}
-    names = set()
-    for group_id in gids:
-        try:
-            names.add(grp.getgrgid(group_id).gr_name)
-        except KeyError:
-            continue
+    names = _group_names(gids)
     level = Level.MAINT if uid == 0 else level_from_groups(names, groups_by_level)
     return Caller(uid=uid, gid=gid, pid=pid, user=user, groups=frozenset(names), level=level)

@@ -49,6 +49,8 @@ NAME_PATTERN = r"^[A-Za-z][A-Za-z0-9_.-]{0,63}$"
 # Ledger item ids ("item-<16 hex>", cellctl.ledger.Ledger): the ledger allows 128 characters.
 ITEM_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.:-]{0,127}$"
 MAX_NOTE_CHARS = 500
+# A user name of the cell PC (useradd's default NAME_REGEX, with the trailing $ of machine accounts).
+USER_PATTERN = r"^[a-z_][a-z0-9_-]{0,31}\$?$"
 
 # Jog limits at the API edge; the motion layer applies the real joint limits.
 MAX_JOG_STEP_DEG = 30.0
@@ -64,6 +66,11 @@ class RequestError(CellError):
 
 class _Request(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
+
+    #: The operator panel's user (``cellctl hmi``): accepted only from its group, checked against
+    #: that user's own groups (cellctl.daemon.access.user_caller).  Not part of ``model_dump()``:
+    #: the audit log names the user as ``"USER via hmi"``.
+    on_behalf_of: Annotated[str, Field(pattern=USER_PATTERN)] | None = Field(None, exclude=True)
 
 
 class StatusRequest(_Request):
@@ -203,6 +210,15 @@ class CalibrateInstallRequest(_Request):
     run: Annotated[str, Field(pattern=NAME_PATTERN)]
 
 
+class LoginRequest(_Request):
+    """A login at the operator panel, for the audit log (``ok`` false: a failed one)."""
+
+    cmd: Literal["login"]
+    user: Annotated[str, Field(min_length=1, max_length=64)]
+    remote: Annotated[str, Field(max_length=128)] = ""
+    ok: bool
+
+
 class ForceOutputRequest(_Request):
     cmd: Literal["force_output"]
     name: Annotated[str, Field(pattern=NAME_PATTERN)]
@@ -229,6 +245,7 @@ Request = Annotated[
         TeachRequest,
         CalibrateRunRequest,
         CalibrateInstallRequest,
+        LoginRequest,
     ],
     Field(discriminator="cmd"),
 ]

@@ -34,7 +34,9 @@ Audit: every refused request (rate-limited per user, :mod:`cellctl.daemon.audit`
 and every request that changes or may change the machine (all but status,
 items, logs, io and wait), is recorded with its caller -- the latter twice:
 ``requested`` *before* it is executed and ``accepted`` (with its serial) or
-``refused`` after.  When that first record cannot be written, or the storage
+``refused`` after.  A request ``on_behalf_of`` a user (from the operator panel's
+group only, :data:`~cellctl.daemon.access.HMI_GROUP`) is checked and recorded as
+that user, ``"USER via hmi"``; a ``login`` request records a panel login.  When that first record cannot be written, or the storage
 guard (:mod:`cellctl.daemon.storage`) has tripped, the command is refused
 (stopping excepted: it is executed and logged to the journal).
 """
@@ -50,7 +52,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from cellctl.daemon.access import GROUPS, Caller, Level, identify, required_level
+from cellctl.daemon.access import (
+    GROUPS,
+    HMI_GROUP,
+    Caller,
+    Level,
+    identify,
+    may_act_for_others,
+    required_level,
+    user_caller,
+)
 from cellctl.daemon.audit import AuditLog, AuditWriteError
 from cellctl.daemon.client import stop_socket_path
 from cellctl.daemon.controller import Controller
@@ -315,6 +326,18 @@ class ControlServer:
             return self._refusal(command, caller, "invalid",
                                  f"the stop socket {self.stop_path} takes only {', '.join(sorted(allowed))}; "
                                  f"{request.cmd} goes to {self.path}")
+        if request.on_behalf_of is not None or request.cmd == "login":
+            if not may_act_for_others(caller):
+                return self._refusal(command, caller, "denied",
+                                     f"permission denied: only group {HMI_GROUP} may act on behalf of a user or "
+                                     f"record a login; {caller.user} is not in it")
+            if request.cmd == "login":
+                return self._login(request, caller)
+            try:  # from here on the panel's user, with its own groups: never more than it has
+                caller = user_caller(request.on_behalf_of, caller.pid, self.groups, via="hmi")
+            except KeyError:
+                return self._refusal(command, caller, "denied",
+                                     f"permission denied: no user {request.on_behalf_of!r} on this PC")
         if not caller.may(needed):
             reason = (f"permission denied: {request.cmd} needs group {self.groups[needed]}; "
                       f"{caller.user} has {caller.level.name.lower()} rights")
@@ -368,6 +391,22 @@ class ControlServer:
         if self.metrics is not None:
             self.metrics.request(request.cmd, "accepted")
         return reply_ok(**result)
+
+    def _login(self, request: Any, caller: Caller) -> dict[str, Any]:
+        """Record a panel login: a failed one as a refusal of the panel's caller (rate-limited
+        like every refusal), a good one as accepted, under ``"USER via hmi"``."""
+        command = request.model_dump()
+        try:
+            if request.ok:
+                self.audit.record(command=command, outcome="accepted", uid=caller.uid,
+                                  user=f"{request.user} via hmi", pid=caller.pid)
+            else:
+                self.audit.record(command=command, outcome="refused", code="denied", uid=caller.uid,
+                                  user=caller.user, pid=caller.pid,
+                                  reason=f"login failed at the operator panel from {request.remote or '?'}")
+        except AuditWriteError as err:
+            return self._reply_refusal(command, "refused", _unrecorded(str(err)))
+        return reply_ok(recorded=True)
 
     def _execute(self, request: Any) -> dict[str, Any]:
         c = self.controller

@@ -1,0 +1,71 @@
+"""Where the panel listens, and uvicorn.
+
+Localhost by default.  A non-loopback address serves passwords and session
+cookies over the network, so it is refused unless TLS is configured
+(``tls_cert`` and ``tls_key``; the cookie is then ``Secure``).
+
+>>> parse_listen("127.0.0.1:8080")
+('127.0.0.1', 8080)
+>>> parse_listen("[::1]:8443")
+('::1', 8443)
+>>> check_listen("0.0.0.0", None, None)
+Traceback (most recent call last):
+...
+cellctl.errors.InputError: --listen 0.0.0.0: not a loopback address; the panel serves passwords, so it listens on the network only with TLS (--tls-cert and --tls-key)
+"""
+
+from __future__ import annotations
+
+import ipaddress
+from pathlib import Path
+
+from cellctl.errors import InputError
+
+
+def parse_listen(text: str) -> tuple[str, int]:
+    """``HOST:PORT`` (``[V6]:PORT`` for IPv6) → (host, port)."""
+    host, sep, port = text.rpartition(":")
+    if not sep or not host:
+        raise InputError(f"--listen {text!r}: expected HOST:PORT, e.g. 127.0.0.1:8080")
+    host = host[1:-1] if host.startswith("[") and host.endswith("]") else host
+    if not port.isdigit() or not 0 < int(port) < 65536:
+        raise InputError(f"--listen {text!r}: the port must be a number from 1 to 65535")
+    return host, int(port)
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def check_listen(host: str, tls_cert: Path | None, tls_key: Path | None) -> None:
+    """Refuse a network address without TLS, and half a TLS setting."""
+    if (tls_cert is None) != (tls_key is None):
+        raise InputError("--tls-cert and --tls-key go together")
+    for path in (tls_cert, tls_key):
+        if path is not None and not Path(path).is_file():
+            raise InputError(f"{path}: not found (a PEM file)")
+    if not is_loopback(host) and tls_cert is None:
+        raise InputError(f"--listen {host}: not a loopback address; the panel serves passwords, so it listens on "
+                         "the network only with TLS (--tls-cert and --tls-key)")
+
+
+def serve(listen: str, socket: Path, *, tls_cert: Path | None = None, tls_key: Path | None = None,
+          pam_service: str = "login") -> None:
+    """Run the panel until SIGINT/SIGTERM (uvicorn's own handlers end it cleanly)."""
+    import uvicorn
+
+    from cellctl.hmi.app import create_app
+    from cellctl.hmi.auth import PamAuthenticator
+
+    host, port = parse_listen(listen)
+    check_listen(host, tls_cert, tls_key)
+    app = create_app(socket, PamAuthenticator(pam_service), secure_cookie=tls_cert is not None)
+    config = uvicorn.Config(app, host=host, port=port, log_level="warning", access_log=False,
+                            ssl_certfile=str(tls_cert) if tls_cert else None,
+                            ssl_keyfile=str(tls_key) if tls_key else None, lifespan="on")
+    uvicorn.Server(config).run()
