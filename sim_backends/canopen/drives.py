@@ -179,13 +179,14 @@ class DriveSet:
             return
         controlword, target, mode = struct.unpack("<Hib", data)
         # The 32-bit field goes to the object the master mapped there (0x607A or 0x60C1:01).
-        if d.values[(c.RPDO1_MAPPING, 2)] == _IP_RECORD_ENTRY:
-            d.ip_record_counts = target
-        else:
+        ip_record = d.values[(c.RPDO1_MAPPING, 2)] == _IP_RECORD_ENTRY
+        if not ip_record:
             d.rpdo_target_counts = target
         with self.plant.lock:
             self._set_mode(d, mode)
             self._apply_controlword(d, controlword)
+        if ip_record:  # after bit 4: the frame that starts interpolation carries its first record
+            d.ip_record_counts = target
 
     def _on_sync(self, data: bytes) -> None:
         self.syncs += 1

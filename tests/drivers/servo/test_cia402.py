@@ -126,3 +126,30 @@ def test_shipped_sim_config_loads():
     config = model_from_data(load_yaml(path)["servo"], ServoConfig, source=str(path))
     assert [j.node for j in config.joints] == [1, 2, 3, 4, 5, 6, 7]
     assert config.period_s == 0.004
+
+
+def test_an_unknown_operation_mode_is_a_one_line_config_error():
+    joints = [joint.model_dump() for joint in ServoConfig().joints]
+    joints[3]["operation_mode"] = "pp"
+    with pytest.raises(ConfigError) as caught:
+        model_from_data({"joints": joints}, ServoConfig, source="servo.yaml")
+    message = str(caught.value)
+    assert "\n" not in message
+    assert "servo.yaml: joints[3].operation_mode: Input should be 'csp' or 'ip' (got 'pp')" in message
+
+
+def test_ip_mode_maps_the_set_point_to_the_data_record_in_the_same_place_of_rpdo1():
+    csp, ip = c.rpdo1_mapping(c.MODE_CSP), c.rpdo1_mapping(c.MODE_IP)
+    assert csp[0] == ip[0] and csp[2] == ip[2]  # controlword, modes of operation
+    assert ip[1] == c.mapping_entry(c.INTERPOLATION_DATA_RECORD, 1, 32) and csp[1] == c.mapping_entry(0x607A, 0, 32)
+    assert [bits for *_, bits in c.RPDO1_LAYOUT_IP] == [bits for *_, bits in c.RPDO1_LAYOUT]
+    assert OBJECTS[(c.INTERPOLATION_DATA_RECORD, 1)].data_type == "i32"
+    assert OBJECTS[(c.INTERPOLATION_SUB_MODE_SELECT, 0)].data_type == "i16"
+
+
+@pytest.mark.parametrize("controlword", [c.CONTROLWORD_SHUTDOWN, c.CONTROLWORD_SWITCH_ON, c.CONTROLWORD_QUICK_STOP,
+                                         c.CONTROLWORD_DISABLE_VOLTAGE, c.CONTROLWORD_FAULT_RESET])
+def test_enable_ip_mode_bit_only_rides_on_enable_operation(controlword):
+    assert c.operation_controlword(controlword, c.MODE_IP) == controlword
+    enabled = c.operation_controlword(c.CONTROLWORD_ENABLE_OPERATION, c.MODE_IP)
+    assert c.command_of(enabled) == "enable_operation" and enabled & c.CONTROLWORD_ENABLE_IP_MODE

@@ -127,3 +127,63 @@ def test_the_simulated_adapter_survives_any_bytes(data):
         assert all(0 <= cob <= 0x7FF and len(payload) <= 8 for cob, payload in frames)
     finally:
         port.close()
+
+
+def _enable_node_1(bus, mode: int) -> None:
+    send = lambda cob, data: bus.send(can.Message(arbitration_id=cob, data=data, is_extended_id=False))
+    send(0x000, bytes([c.NMT_START, 1]))
+    for controlword in (c.CONTROLWORD_SHUTDOWN, c.CONTROLWORD_SWITCH_ON, c.CONTROLWORD_ENABLE_OPERATION):
+        send(0x201, c.pack_rpdo1(controlword, 0, mode))
+        time.sleep(0.01)
+
+
+def test_ip_sub_modes_other_than_linear_interpolation_are_refused_with_an_sdo_abort(bus_and_drives):
+    bus, _ = bus_and_drives
+    abort = lambda reply: (reply[0], struct.unpack_from("<I", reply, 4)[0])
+    for sub_mode in (1, -1):
+        assert abort(_download(bus, 1, c.INTERPOLATION_SUB_MODE_SELECT, 0, "<h", sub_mode)) == (0x80, 0x06090030)
+    assert _download(bus, 1, c.INTERPOLATION_SUB_MODE_SELECT, 0, "<h", c.IP_SUB_MODE_LINEAR)[0] == 0x60
+    assert _download(bus, 1, c.MODES_OF_OPERATION, 0, "<b", c.MODE_IP)[0] == 0x60
+    assert _download(bus, 1, c.RPDO1_MAPPING, 2, "<I", c.rpdo1_mapping(c.MODE_IP)[1])[0] == 0x60
+
+
+def test_ip_data_record_takes_effect_at_sync_only_while_enable_ip_mode_is_set(bus_and_drives):
+    bus, service = bus_and_drives
+    send = lambda cob, data: bus.send(can.Message(arbitration_id=cob, data=data, is_extended_id=False))
+    assert _download(bus, 1, c.RPDO1_MAPPING, 2, "<I", c.rpdo1_mapping(c.MODE_IP)[1])[0] == 0x60
+    _enable_node_1(bus, c.MODE_IP)
+    drive, arm = service.drives.by_node[1], service.plant.arm
+    assert drive.power_state == c.PowerState.OPERATION_ENABLED and drive.mode == c.MODE_IP
+    counts = 2000
+    send(0x201, c.pack_rpdo1(c.CONTROLWORD_ENABLE_OPERATION, counts, c.MODE_IP))  # bit 4 clear: IP inactive
+    time.sleep(0.02)
+    send(0x080, b"")
+    statusword, _, mode = c.unpack_tpdo1(_expect(bus, 0x181))
+    assert mode == c.MODE_IP and not c.ip_mode_active(statusword)
+    assert arm.target_rad[0] == pytest.approx(0.0)  # the record is not interpolated while inactive
+    send(0x201, c.pack_rpdo1(c.CONTROLWORD_ENABLE_OPERATION | c.CONTROLWORD_ENABLE_IP_MODE, counts, c.MODE_IP))
+    time.sleep(0.02)
+    assert drive.ip_record_counts == counts and drive.rpdo_target_counts != counts  # mapped to 0x60C1:01
+    assert arm.target_rad[0] == pytest.approx(0.0)  # not yet: waits for SYNC
+    send(0x080, b"")
+    statusword, _, _ = c.unpack_tpdo1(_expect(bus, 0x181))
+    assert c.ip_mode_active(statusword)
+    assert arm.target_rad[0] == pytest.approx(counts / drive.counts_per_rad)
+    # Linear interpolation from the previous set-point over the interpolation period 0x60C2.
+    assert arm.ramp_duration_s[0] == pytest.approx(drive.interpolation_period_s())
+
+
+def test_an_ip_record_the_arm_cannot_follow_is_a_following_error(bus_and_drives):
+    bus, service = bus_and_drives
+    send = lambda cob, data: bus.send(can.Message(arbitration_id=cob, data=data, is_extended_id=False))
+    assert _download(bus, 1, c.RPDO1_MAPPING, 2, "<I", c.rpdo1_mapping(c.MODE_IP)[1])[0] == 0x60
+    _enable_node_1(bus, c.MODE_IP)
+    drive = service.drives.by_node[1]
+    jump = round(0.3 * drive.counts_per_rad)  # 0.3 rad in one 4 ms period, window 0.05 rad (0x6065)
+    send(0x201, c.pack_rpdo1(c.CONTROLWORD_ENABLE_OPERATION | c.CONTROLWORD_ENABLE_IP_MODE, jump, c.MODE_IP))
+    time.sleep(0.02)
+    send(0x080, b"")
+    code, register = struct.unpack_from("<HB", _expect(bus, 0x081))  # EMCY
+    assert (code, register) == (c.ERROR_FOLLOWING, 0x01)
+    assert drive.power_state == c.PowerState.FAULT and not drive.ip_active
+    assert service.plant.arm.following_error_faults == 1
