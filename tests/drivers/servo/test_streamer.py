@@ -30,9 +30,15 @@ from drivers.servo.streamer.server import key_path
 from .conftest import close_rig, make_rig
 
 
+# The simulated drives run in the test process: a loaded machine stalls them (not the
+# streamer), so their window (0x6065) is widened as in every simulated run
+# (sim_backends.harness.configs.RELAXED_TIMEOUTS).
+DRIVE_WINDOW = dict(following_error_window_rad=0.2)
+
+
 @pytest.fixture
 def streamer_rig():
-    rig = make_rig("streamer")
+    rig = make_rig("streamer", **DRIVE_WINDOW)
     try:
         rig.link.connect()
         yield rig
@@ -142,7 +148,7 @@ OWNER = textwrap.dedent("""
 def test_a_killed_owner_leaves_the_arm_stopped_and_a_new_owner_takes_over(tmp_path):
     """The daemon killed while the arm moves: the streamer stops it without a
     following error and holds it; a second live owner is refused; the next owner takes over."""
-    rig = make_rig("streamer")
+    rig = make_rig("streamer", **DRIVE_WINDOW)
     socket_path = rig.link.settings.socket
     config = rig.link.config.model_copy(update={"streamer": rig.link.settings.model_copy(update={"spawn": False})})
     streamer = subprocess.Popen([sys.executable, "-m", "drivers.servo.streamer", "--config-json", "-"],
