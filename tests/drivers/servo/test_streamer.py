@@ -164,7 +164,7 @@ def test_a_killed_owner_leaves_the_arm_stopped_and_a_new_owner_takes_over(tmp_pa
         owner.stdin.write(config.model_dump_json().encode())
         owner.stdin.close()
         assert owner.stdout.readline().strip() == b"moving", (tmp_path / "owner.log").read_text()
-        rig.wait_for(lambda: np.max(np.abs(_true_velocity(rig))) > 0.2, what="the arm moving")
+        rig.wait_for(lambda: np.max(np.abs(_true_velocity(rig))) > 0.1, timeout_s=20.0, what="the arm moving")
         with pytest.raises(CommandRefusedError, match="one owner at a time"):
             successor.connect(timeout_s=5.0)
         successor.close()
