@@ -23,7 +23,12 @@ REPO = Path(__file__).resolve().parents[2]
 # -- the plan -----------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("name", sorted(PROFILES))
+def test_the_none_profile_injects_nothing_at_any_size():
+    assert plan_faults(get_profile("none"), seed=5) == []
+    assert plan_faults(get_profile("none").scaled(7), seed=5) == []
+
+
+@pytest.mark.parametrize("name", sorted(name for name, profile in PROFILES.items() if profile.faults))
 def test_plan_is_seeded_covers_every_kind_and_stays_inside_the_run(name):
     profile = get_profile(name)
     plan = plan_faults(profile, seed=5)
@@ -52,7 +57,7 @@ def test_full_profile_meets_the_issue_and_scales_with_items():
 
 
 def test_unknown_profile_names_the_allowed_ones():
-    with pytest.raises(ConfigError, match=r"unknown profile 'soft'; allowed: ci, full"):
+    with pytest.raises(ConfigError, match=r"unknown profile 'soft'; allowed: ci, full, none"):
         get_profile("soft")
 
 
