@@ -13,7 +13,13 @@ procedure: disable, clear, map, count, enable; RPDO1's set-point is 0x607A
 in CSP, the interpolation data record 0x60C1:01 in IP) → NMT start.
 Then the base class's cycle thread sends per period the seven RPDO1s and one
 SYNC; the drives answer each SYNC with TPDO1 (and TPDO2 every
-``tpdo2_every_n_sync`` SYNCs).
+``tpdo2_every_n_sync`` SYNCs).  With ``kernel_sync`` (socketcan only, off by
+default) the SYNC comes from the kernel's broadcast manager instead
+(canopen's SyncProducer over python-can's ``send_periodic``, which on
+socketcan is a BCM task), so a stall of this process delays no SYNC; the
+cycle thread then sends only the RPDOs, not locked in phase with the SYNC.
+Only the virtual bus's thread-based ``send_periodic`` runs it in the tests:
+the kernel's own timing is untested here (no vcan).
 
 A supervisor thread does the blocking repairs: a drive that boots again
 (power cycle, reset) is configured again; a bus that failed (adapter
@@ -166,6 +172,7 @@ class CanopenServoLink(ServoLink):
         self._supervisor_stop = threading.Event()
         self._network_lock = threading.Lock()  # swaps of self._network
         self.reconnects = 0
+        self._kernel_sync_running = False  # kernel_sync: the bus's periodic SYNC task is started
 
     # ------------------------------------------------------------- the bus
     def _make_bus(self) -> can.BusABC:
@@ -319,6 +326,7 @@ class CanopenServoLink(ServoLink):
         if self._supervisor is not None:
             self._supervisor.join(timeout=5.0)
             self._supervisor = None
+        self._stop_kernel_sync()
         if self._network is not None and not self._bus_failed:
             try:  # drives back to pre-operational: no PDOs, brakes by the power state of each drive
                 self._send(c.COB_NMT, bytes([c.NMT_PRE_OPERATIONAL, 0]))
@@ -402,8 +410,31 @@ class CanopenServoLink(ServoLink):
     def _transmit(self, frames, *, sync: bool) -> None:
         for j, (controlword, target, mode) in enumerate(frames):
             self._send(c.COB_RPDO1 + self.config.joints[j].node, c.pack_rpdo1(controlword, target, mode))
-        if sync:
+        if sync and not self.config.kernel_sync:
             self._send(c.COB_SYNC, b"")
+
+    def _start_kernel_sync(self) -> None:
+        """``kernel_sync``: SYNC every real cycle period from the bus's periodic task.
+
+        Started by the cycle thread's first :meth:`_service` on an open bus
+        (again after a reopen), so the first feedback it brings finds the
+        heartbeat supervision running, as a SYNC of the cycle thread would."""
+        network = self._network
+        if network is None:
+            return
+        try:
+            network.sync.start(self._real_period_s())
+        except (*_BUS_ERRORS, NotImplementedError) as err:
+            raise NotConnectedError(f"cannot start the periodic SYNC: {err}", device=self.device) from err
+        self._kernel_sync_running = True
+
+    def _stop_kernel_sync(self) -> None:
+        network, self._kernel_sync_running = self._network, False
+        if self.config.kernel_sync and network is not None:
+            try:
+                network.sync.stop()
+            except _BUS_ERRORS as err:  # the bus is closed next anyway
+                self.log.warning("stopping the periodic SYNC failed", error=repr(err))
 
     def _service(self, now: float) -> None:
         network = self._network
@@ -425,6 +456,9 @@ class CanopenServoLink(ServoLink):
                 if alive != self._connected[j]:
                     self._set_connected(j, alive, f"no heartbeat for {timeout:g} s (node {self.config.joints[j].node})"
                                         if not self._bus_failed else f"CAN bus down ({self._bus_failed})")
+        if self.config.kernel_sync and not self._kernel_sync_running and self._configured and not self._bus_failed:
+            with self._tx_lock:  # not while the supervisor swaps the bus
+                self._start_kernel_sync()
 
     # -------------------------------------------------------------- SDO
     def _node(self, j: int) -> canopen.RemoteNode:
@@ -500,6 +534,7 @@ class CanopenServoLink(ServoLink):
     def _reopen(self) -> None:
         self._mark_not_ready(range(len(self.joint_names)))
         with self._tx_lock:  # the cycle thread waits while the bus is swapped
+            self._stop_kernel_sync()
             self._close_network()
             self._open_network()
         self.log.warning("CAN bus reopened", url=self.config.url())

@@ -140,6 +140,12 @@ class ServoConfig(BaseModel):
     # Real seconds within which every drive's statusword must confirm a quick stop (quick_stop()).
     quick_stop_confirm_s: float = Field(0.25, gt=0, le=5)
     following_error_window_rad: float = Field(0.05, gt=0)  # 0x6065
+    # socketcan only, off by default: SYNC from the kernel's broadcast manager
+    # (python-can's send_periodic on a socketcan bus) every period, so a stalled
+    # process delays no SYNC; the cycle thread then sends only the RPDOs, not
+    # locked in phase with that SYNC (a set-point may take effect one SYNC
+    # later).  Not covered by the simulated cell (no vcan there).
+    kernel_sync: bool = False
     joints: list[DriveJointConfig] = Field(default_factory=lambda: [DriveJointConfig(**j) for j in _DEFAULT_JOINTS])
     streamer: StreamerConfig = Field(default_factory=StreamerConfig)
 
@@ -155,6 +161,9 @@ class ServoConfig(BaseModel):
             raise ValueError(f"joints: node-ids must be unique and differ from master_node_id, got {nodes}")
         if self.heartbeat_timeout_s <= max(self.master_heartbeat_s, self.drive_heartbeat_s):
             raise ValueError("heartbeat_timeout_s must exceed both heartbeat periods")
+        if self.kernel_sync and self.interface != "socketcan":
+            raise ValueError(f"kernel_sync needs interface socketcan (the kernel's broadcast manager), "
+                             f"not {self.interface}")
         return self
 
     @classmethod

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from drivers.errors import DeviceFaultError
 from drivers.servo import cia402 as c
 from drivers.servo.cia402 import PowerState
 
@@ -92,3 +93,22 @@ def test_a_homed_ip_joint_goes_back_to_ip_mode_and_streams(mixed_rig):
     assert target - start[0] > 0.01  # it moved (how far depends on the last cycle before t = 0.2 s)
     mixed_rig.wait_for(lambda: abs(link.positions_rad()[0] - target) < 1e-4, what="S1 followed in IP after homing")
 
+
+
+def test_a_drive_without_linear_interpolation_fails_connect_naming_the_joint(monkeypatch):
+    from sim_backends.canopen import drives as sim_drives
+
+    original = sim_drives.DriveSet._sdo_download
+
+    def no_linear_interpolation(self, d, index, subindex, raw):  # a drive with manufacturer sub-modes only
+        if index == c.INTERPOLATION_SUB_MODE_SELECT and d.node == 3:
+            return c.sdo_abort(index, subindex, sim_drives.ABORT_RANGE)
+        return original(self, d, index, subindex, raw)
+
+    monkeypatch.setattr(sim_drives.DriveSet, "_sdo_download", no_linear_interpolation)
+    rig = make_rig("virtual", operation_modes=MIXED)
+    try:
+        with pytest.raises(DeviceFaultError, match=r"joint S3 \(node 3\): SDO write 0x60C0:00 aborted: 0x06090030"):
+            rig.link.connect()
+    finally:
+        close_rig(rig)
