@@ -16,7 +16,7 @@ the turn, °) and the depth error of the first recognition at the observation po
 Σ_M in Σ_H recognized minus true: the figure a stereo calibration moves most).  Writes the
 generated part of the section in ``docs/calibration.md``:
 
-    .venv/bin/python bench/calibration_on_cell.py [--items 8] [--poses 12] [--camera-error 1] [--speed 1]
+    .venv/bin/python bench/calibration_on_cell.py [--items 8] [--poses 12] [--camera-error 1] [--speed 1] [--work DIR [--reuse]]
 """
 
 from __future__ import annotations
@@ -181,10 +181,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--speed", type=float, default=1.0, help="the plant's K of sim up and sim run")
     parser.add_argument("--out", type=Path, default=REPO / "docs" / "calibration.md")
     parser.add_argument("--work", type=Path, default=None, help="folder for the runs (default: a temporary one)")
+    parser.add_argument("--reuse", action="store_true",
+                        help="take step 1's files and report from --work (a previous run) and run step 2 only")
     args = parser.parse_args(argv)
     work = args.work or Path(tempfile.mkdtemp(prefix="cellctl-calibration-on-cell-"))
     print(f"calibration_on_cell: work folder {work}", flush=True)
-    files, calibration, wall_s = calibrate_on_sim_up(work / "calibrate", args)
+    saved = work / "calibrate" / "calibration.json"
+    if args.reuse:
+        step1 = json.loads(saved.read_text())
+        files, calibration, wall_s = {k: Path(v) for k, v in step1["files"].items()}, step1["report"], step1["wall_s"]
+    else:
+        files, calibration, wall_s = calibrate_on_sim_up(work / "calibrate", args)
+        saved.write_text(json.dumps({"files": {k: str(v) for k, v in files.items()}, "report": calibration,
+                                     "wall_s": wall_s}))
     truth = load_cameras(files["truth"])
     errors = {name: calibration_errors(truth, load_cameras(files[name])) for name in ("nominal", "new")}
     print(json.dumps({"calibrate_run_s": round(wall_s, 1), "errors": errors}), flush=True)

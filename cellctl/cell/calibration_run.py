@@ -21,8 +21,8 @@ starts one :class:`CalibrationRun` at a time, in its own thread (``cellctl-calib
    hand-eye`` from its result (the commands' own code), then one joint refinement
    of everything (:func:`cellctl.calibration.hand_eye.refine_jointly`: the views
    are placed by the arm's poses, so they pin down the intrinsics too); the
-   candidate ``cameras.yaml`` in the run's folder, its figures and the change
-   against the current file (:func:`cellctl.calibration.report.camera_change`).
+   candidate ``cameras.yaml`` in the run's folder, its figures (also there, as
+   ``result.json``) and the change against the current file (:func:`cellctl.calibration.report.camera_change`).
 
 :meth:`CalibrationRuns.install` puts a finished run's candidate in place of the
 current file, once, and only while that file is still the one the run started
@@ -332,6 +332,7 @@ class CalibrationRun:
             "change": camera_change(self.cameras, new),
             "cameras": new.model_dump(),
         }
+        (self.folder / "result.json").write_text(json.dumps(result, indent=1) + "\n")
         with self._lock:
             self.result, self.candidate = result, candidate
 
