@@ -45,7 +45,7 @@ from drivers.servo import cia402
 from drivers.servo.config import ServoConfig
 
 MODE_OFF = 0  # brake engaged, joint holds
-MODE_POSITION = 1  # follow target (CSP)
+MODE_POSITION = 1  # follow target (CSP or IP: the drive ramps to it over 0x60C2)
 MODE_QUICK_STOP = 2  # decelerate to standstill on the quick stop ramp
 MODE_HOMING = 3  # move at homing_velocity_rad_s (search for the home switch)
 

@@ -61,6 +61,20 @@ class Rig:
         raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
+def ramp_source(start, velocity, until_s: float, seen: list | None = None):
+    """A stream source: ``start + velocity * t_s`` until ``t_s >= until_s``
+    (then StopIteration); each call's (cycle_index, t_s) appended to ``seen``."""
+
+    def source(cycle_index, t_s):
+        if seen is not None:
+            seen.append((cycle_index, t_s))
+        if t_s >= until_s:
+            raise StopIteration
+        return start + velocity * t_s
+
+    return source
+
+
 def joints_in_modes(modes) -> list[dict]:
     """The default joints, S1..W2 in ``modes`` ("csp"/"ip" each, or one for all)."""
     modes = [modes] * 7 if isinstance(modes, str) else list(modes)

@@ -14,6 +14,8 @@ from drivers.errors import DeviceFaultError, MotionAbortedError, NotConnectedErr
 from drivers.servo import cia402
 from drivers.servo.cia402 import PowerState
 
+from .conftest import ramp_source
+
 
 def _true_positions(rig):
     with rig.plant.lock:
@@ -48,13 +50,7 @@ def test_stream_moves_the_arm_along_the_setpoints(rig):
     seen = []
     velocity = np.array([0.2, -0.2, 0.3, -0.3, 0.5, 0.5, -0.5])  # rad/s, within every joint's limit
 
-    def source(cycle_index, t_s):
-        seen.append((cycle_index, t_s))
-        if t_s >= 0.5:
-            raise StopIteration
-        return start + velocity * t_s
-
-    link.start_stream(source)
+    link.start_stream(ramp_source(start, velocity, 0.5, seen))
     assert link.wait_stream(timeout_s=5.0)
     assert link.stream_error is None
     assert [i for i, _ in seen] == list(range(len(seen)))  # once per cycle, in order

@@ -10,7 +10,7 @@ from drivers.errors import DeviceFaultError
 from drivers.servo import cia402 as c
 from drivers.servo.cia402 import PowerState
 
-from .conftest import close_rig, make_rig
+from .conftest import close_rig, make_rig, ramp_source
 
 MIXED = ["ip", "csp", "ip", "csp", "ip", "csp", "ip"]  # S1 S3 E2 W2 in IP
 
@@ -56,13 +56,7 @@ def test_a_mixed_config_streams_and_each_drive_takes_the_set_point_in_its_own_ob
     link.enable(timeout_s=5.0)
     start = link.positions_rad()
     velocity = np.array([0.2, -0.2, 0.3, -0.3, 0.5, 0.5, -0.5])
-
-    def source(cycle_index, t_s):
-        if t_s >= 0.4:
-            raise StopIteration
-        return start + velocity * t_s
-
-    link.start_stream(source)
+    link.start_stream(ramp_source(start, velocity, 0.4))
     assert link.wait_stream(timeout_s=5.0)
     assert link.stream_error is None
     last = link.setpoints_rad()
@@ -81,13 +75,7 @@ def test_a_homed_ip_joint_goes_back_to_ip_mode_and_streams(mixed_rig):
     link.home("S1", method=c.HOMING_ON_CURRENT_POSITION, offset_rad=0.1, timeout_s=10.0)
     assert link.states()["S1"].mode == c.MODE_IP and c.ip_mode_active(_statusword(mixed_rig, "S1"))
     start = link.positions_rad()
-
-    def source(cycle_index, t_s):
-        if t_s >= 0.2:
-            raise StopIteration
-        return start + np.array([0.25 * t_s, 0, 0, 0, 0, 0, 0])
-
-    link.start_stream(source)
+    link.start_stream(ramp_source(start, np.array([0.25, 0, 0, 0, 0, 0, 0]), 0.2))
     assert link.wait_stream(timeout_s=5.0) and link.stream_error is None
     target = link.setpoints_rad()[0]
     assert target - start[0] > 0.01  # it moved (how far depends on the last cycle before t = 0.2 s)

@@ -24,7 +24,7 @@ from drivers.servo.config import ServoConfig
 from sim_backends.canopen import start_servo_nodes
 from sim_backends.plant import Plant
 
-from .conftest import TEST_TIMING
+from .conftest import TEST_TIMING, ramp_source
 
 
 class _VirtualBusLink(CanopenServoLink):
@@ -60,15 +60,8 @@ def test_with_kernel_sync_the_drives_follow_a_stream_on_the_periodic_sync_alone(
         link.connect()
         link.enable(timeout_s=5.0)
         start = link.positions_rad()
-        step = np.array([0.2, 0, 0, 0, 0, 0, 0])
-
-        def source(cycle_index, t_s):
-            if t_s >= 0.3:
-                raise StopIteration
-            return start + step * t_s
-
         syncs_before = service.drives.syncs
-        link.start_stream(source)
+        link.start_stream(ramp_source(start, np.array([0.2, 0, 0, 0, 0, 0, 0]), 0.3))
         assert link.wait_stream(timeout_s=5.0) and link.stream_error is None
         assert link.sent_syncs == 0  # every SYNC came from the periodic task
         assert service.drives.syncs - syncs_before > 0.3 / link.config.period_s * 0.3
