@@ -17,6 +17,7 @@ cellctl.errors.InputError: --listen 0.0.0.0: not a loopback address; the panel s
 from __future__ import annotations
 
 import ipaddress
+import signal
 from pathlib import Path
 
 from cellctl.errors import InputError
@@ -56,7 +57,7 @@ def check_listen(host: str, tls_cert: Path | None, tls_key: Path | None) -> None
 
 def serve(listen: str, socket: Path, *, tls_cert: Path | None = None, tls_key: Path | None = None,
           pam_service: str = "login") -> None:
-    """Run the panel until SIGINT/SIGTERM (uvicorn's own handlers end it cleanly)."""
+    """Run the panel until SIGTERM/SIGINT, then return (exit code 0)."""
     import uvicorn
 
     from cellctl.hmi.app import create_app
@@ -68,4 +69,8 @@ def serve(listen: str, socket: Path, *, tls_cert: Path | None = None, tls_key: P
     config = uvicorn.Config(app, host=host, port=port, log_level="warning", access_log=False,
                             ssl_certfile=str(tls_cert) if tls_cert else None,
                             ssl_keyfile=str(tls_key) if tls_key else None, lifespan="on")
+    # uvicorn shuts down gracefully on SIGTERM/SIGINT, then raises the signal again under the
+    # handlers it found: no-op ones make that graceful end exit 0, like the daemon's.
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: None)
     uvicorn.Server(config).run()

@@ -1,0 +1,130 @@
+"""Fixtures of the panel's tests: the cell PC's test users (real accounts with a
+password, checked by PAM; root only), and ``cellctl hmi`` in its own process."""
+
+from __future__ import annotations
+
+import grp
+import http.cookiejar
+import json
+import os
+import pwd
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[3]
+GROUP_NAMES = ("cellctl-view", "cellctl-operator", "cellctl-maint")
+#: user → (groups, password); the password is set with chpasswd and checked through PAM.
+USERS = {
+    "ctltest-hmi-op": (("cellctl-view", "cellctl-operator"), "op-Passw0rd"),
+    "ctltest-hmi-view": (("cellctl-view",), "view-Passw0rd"),
+    "ctltest-hmi-none": ((), "none-Passw0rd"),
+}
+PANEL_START_S = 60.0
+
+
+def _exists(lookup, name: str) -> bool:
+    try:
+        lookup(name)
+    except KeyError:
+        return False
+    return True
+
+
+@pytest.fixture(scope="session")
+def panel_users():
+    """The users of :data:`USERS` (and the cellctl groups that were missing, removed after)."""
+    if os.geteuid() != 0 or not all(shutil.which(t) for t in ("useradd", "groupadd", "chpasswd")):
+        pytest.skip("real users with passwords (PAM) need root and useradd/groupadd/chpasswd")
+    created = []
+    for group in GROUP_NAMES:
+        if not _exists(grp.getgrnam, group):
+            subprocess.run(["groupadd", group], check=True)
+            created.append(group)
+    for user, (groups, password) in USERS.items():
+        if _exists(pwd.getpwnam, user):  # left over from an interrupted run
+            subprocess.run(["userdel", user], check=True)
+        subprocess.run(["useradd", "-M", "-s", "/usr/sbin/nologin", "-U", *(["-G", ",".join(groups)] if groups else []),
+                        user], check=True)
+        subprocess.run(["chpasswd"], input=f"{user}:{password}\n", text=True, check=True)
+    try:
+        yield USERS
+    finally:
+        for user in USERS:
+            subprocess.run(["userdel", user], check=False)
+        for group in created:
+            subprocess.run(["groupdel", group], check=False)
+
+
+def free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+class Panel:
+    """``cellctl hmi`` on a free loopback port, for the daemon at ``socket``."""
+
+    def __init__(self, socket_path: Path, log: Path) -> None:
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.log = open(log, "wb")
+        self.process = subprocess.Popen(
+            [sys.executable, "-m", "cellctl", "hmi", "--listen", f"127.0.0.1:{self.port}", "--socket", str(socket_path)],
+            cwd=REPO, stdout=self.log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        deadline = time.monotonic() + PANEL_START_S
+        while True:
+            try:
+                with urllib.request.urlopen(self.url + "/api/overview", timeout=5) as reply:
+                    if json.loads(reply.read()).get("connected"):
+                        break
+            except OSError:
+                pass
+            if self.process.poll() is not None or time.monotonic() > deadline:
+                self.close()
+                raise AssertionError(f"cellctl hmi did not come up; see {log}")
+            time.sleep(0.2)
+
+    def close(self) -> int:
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGTERM)
+            try:
+                self.process.wait(20)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait(5)
+        self.log.close()
+        return self.process.returncode
+
+
+class Browserless:
+    """An HTTP client with a cookie jar: what a script (or a forger) can send to the panel."""
+
+    def __init__(self, url: str) -> None:
+        self.url = url
+        self.opener = urllib.request.build_opener(urllib.request.HTTPCookieProcessor(http.cookiejar.CookieJar()))
+
+    def call(self, method: str, path: str, body: dict | None = None, headers: dict | None = None) -> tuple[int, dict]:
+        request = urllib.request.Request(self.url + path, method=method, headers={"Content-Type": "application/json",
+                                                                                  **(headers or {})},
+                                         data=None if body is None else json.dumps(body).encode())
+        try:
+            with self.opener.open(request, timeout=30) as reply:
+                return reply.status, json.loads(reply.read())
+        except urllib.error.HTTPError as err:
+            with err:
+                return err.code, json.loads(err.read() or b"{}")
+
+    def login(self, user: str, password: str) -> tuple[int, dict]:
+        return self.call("POST", "/api/login", {"user": user, "password": password})
+
+    def command(self, cmd: str, csrf: str | None) -> tuple[int, dict]:
+        return self.call("POST", "/api/command", {"cmd": cmd}, headers={"X-CSRF-Token": csrf} if csrf else {})
