@@ -150,3 +150,38 @@ def test_the_recognition_switch_is_checked_by_the_config():
     assert model_from_data({"recognition": "in_process"}, CycleConfig, source="cell.yaml").recognition == "in_process"
     with pytest.raises(ConfigError, match="cell.yaml: recognition: Input should be 'worker' or 'in_process'"):
         model_from_data({"recognition": "thread"}, CycleConfig, source="cell.yaml")
+
+
+PARENT = """
+import sys, time
+from cellctl.config.cameras import load_cameras
+from cellctl.vision.worker import RecognitionWorker
+if __name__ == "__main__":
+    worker = RecognitionWorker(load_cameras(sys.argv[1])).start()
+    print(worker.wait_ready()["pid"], flush=True)
+    time.sleep(120)
+"""
+
+
+def test_a_worker_whose_daemon_was_killed_ends_by_itself(tmp_path):
+    import subprocess
+    import sys
+    import time
+
+    from sim_backends.demo import CAMERAS_PATH
+
+    script = tmp_path / "parent.py"
+    script.write_text(PARENT)
+    parent = subprocess.Popen([sys.executable, str(script), str(CAMERAS_PATH)], stdout=subprocess.PIPE, text=True,
+                              cwd=os.getcwd())
+    try:
+        pid = int(parent.stdout.readline())
+        assert _alive(pid)
+    finally:
+        parent.kill()
+        parent.wait()
+        parent.stdout.close()
+    deadline = time.monotonic() + 30.0
+    while _alive(pid) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not _alive(pid)  # its pipe closed with the daemon: it left its loop
