@@ -12,6 +12,10 @@ pick.  Near-symmetric prints (plain cloth, dots) are recognised turned by
 180° now and then; without this the move-on-sensing loop would turn the hand
 half a turn, see the print flipped again, and never converge.
 
+Both searches run where the adapter recognises (``worker=True``: the
+recognition worker process, with the same seeds), so the pose is the same in
+either place.
+
 >>> half_turn(179.0), half_turn(-120.0), half_turn(45.0)
 (-1.0, 60.0, 45.0)
 """
