@@ -71,9 +71,10 @@ def free_port() -> int:
 
 
 class Panel:
-    """``cellctl hmi`` on a free loopback port, for the daemon at ``socket``."""
+    """``cellctl hmi`` on a free loopback port, for the daemon at ``socket_path``; up when its
+    overview answers (``connected``: and shows the daemon connected)."""
 
-    def __init__(self, socket_path: Path, log: Path) -> None:
+    def __init__(self, socket_path: Path, log: Path, *, connected: bool = True) -> None:
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.log = open(log, "wb")
@@ -84,7 +85,7 @@ class Panel:
         while True:
             try:
                 with urllib.request.urlopen(self.url + "/api/overview", timeout=5) as reply:
-                    if json.loads(reply.read()).get("connected"):
+                    if json.loads(reply.read()).get("connected") or not connected:
                         break
             except OSError:
                 pass

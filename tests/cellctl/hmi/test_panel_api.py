@@ -18,6 +18,8 @@ from pathlib import Path
 
 import pytest
 
+from cellctl.daemon.client import ControlClient
+from cellctl.hmi.auth import FAILURES_BEFORE_LOCK
 from tests.cellctl.daemon.conftest import REPO, Daemon
 from tests.cellctl.hmi.conftest import USERS, Browserless, Panel
 
@@ -184,6 +186,23 @@ def test_many_event_streams_share_one_poll_loop(cell):
     assert busy <= idle + 1.0, (idle, busy)
 
 
+def test_a_request_on_behalf_of_an_unknown_user_is_refused(cell):
+    daemon, _ = cell
+    with ControlClient(daemon.socket_path) as client:  # root: may act on behalf of a user, if it exists
+        reply = client.request({"cmd": "reset", "on_behalf_of": "ctltest-no-such-user"})
+    assert reply["code"] == "denied" and "no user 'ctltest-no-such-user'" in reply["error"]
+
+
+def test_without_a_daemon_the_overview_says_so_and_shows_no_state(tmp_path):
+    panel = Panel(tmp_path / "none.sock", tmp_path / "hmi.log", connected=False)
+    try:
+        status, overview = Browserless(panel.url).call("GET", "/api/overview")
+    finally:
+        assert panel.close() == 0
+    assert status == 200 and overview["connected"] is False and "state" not in overview
+    assert "no daemon at" in overview["error"]
+
+
 @pytest.mark.parametrize(("listen", "message"), [
     ("0.0.0.0:8080", "not a loopback address"),
     ("127.0.0.1:99999", "the port must be a number"),
@@ -194,3 +213,14 @@ def test_a_network_address_without_tls_is_refused(listen, message, tmp_path):
                              "--socket", str(tmp_path / "none.sock")], cwd=REPO, capture_output=True, text=True,
                             timeout=60)
     assert result.returncode == 2 and message in result.stderr, result.stderr
+
+
+def test_password_guessing_is_locked_out(cell):
+    # Last in this module: the lock holds this panel's logins from 127.0.0.1 for a minute.
+    # Failures count per user name and per address (one failed login above came from here too).
+    _, panel = cell
+    client = Browserless(panel.url)
+    codes = [client.login("ctltest-hmi-view", "guess")[0] for _ in range(FAILURES_BEFORE_LOCK + 1)]
+    assert codes[0] == 401 and codes[-1] == 429, codes
+    status, body = client.login("ctltest-hmi-view", USERS["ctltest-hmi-view"][1])  # even the right one
+    assert status == 429 and "too many failed logins" in body["error"]
