@@ -339,8 +339,7 @@ class DriveSet:
             d.homing_attained = True
         elif method == c.HOMING_ON_SWITCH:
             speed = d.values[(c.HOMING_SPEEDS, 1)] / d.counts_per_rad
-            # The home switch of every joint sits at true angle 0.
-            direction = -1.0 if self.arm.position_rad[j] > 0 else 1.0
+            direction = -1.0 if self.arm.position_rad[j] > arm_module.HOME_SWITCH_RAD else 1.0
             self.arm.homing_velocity_rad_s[j] = direction * speed
             self.arm.mode[j] = arm_module.MODE_HOMING
             d.homing_active = True
@@ -350,7 +349,9 @@ class DriveSet:
     def _progress_homing(self, d: SimDrive) -> None:
         arm, j = self.arm, d.joint
         velocity = arm.homing_velocity_rad_s[j]
-        if (velocity < 0 and arm.position_rad[j] <= 0) or (velocity > 0 and arm.position_rad[j] >= 0):
+        # The arm stops on the switch edge itself (Arm.step): here the search only ends.
+        side = arm.position_rad[j] - arm_module.HOME_SWITCH_RAD
+        if (velocity < 0 and side <= 0) or (velocity > 0 and side >= 0):
             arm.set_home(j, d.values[(c.HOME_OFFSET, 0)] / d.counts_per_rad + arm.position_rad[j])
             self._hold(d)
             d.homing_active = False

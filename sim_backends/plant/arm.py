@@ -48,6 +48,10 @@ MODE_OFF = 0  # brake engaged, joint holds
 MODE_POSITION = 1  # follow target (CSP or IP: the drive ramps to it over 0x60C2)
 MODE_QUICK_STOP = 2  # decelerate to standstill on the quick stop ramp
 MODE_HOMING = 3  # move at homing_velocity_rad_s (search for the home switch)
+# The home switch of every joint, in true angle.  The drive samples it in its
+# own fast loop, so a searching joint stops on the switch edge in the plant's
+# step, however late the drive's tick (in the servo thread) reports it.
+HOME_SWITCH_RAD = 0.0
 
 DH_D_MM = np.array([315.0, 0.0, 450.0, 0.0, 500.0, 0.0, 80.0])
 DH_A_MM = np.zeros(7)
@@ -275,7 +279,15 @@ class Arm:
         limit = np.where(mode == MODE_QUICK_STOP, self.quick_stop_deceleration_rad_s2, self.acceleration_rad_s2) * dt_s
         change = np.clip(command - self.velocity_rad_s, -limit, limit)
         self.velocity_rad_s = np.where(mode == MODE_OFF, 0.0, self.velocity_rad_s + change)
+        previous = self.position_rad
         self.position_rad = self.position_rad + self.velocity_rad_s * dt_s
+        searching = mode == MODE_HOMING
+        if searching.any():
+            side_before, side_now = previous - HOME_SWITCH_RAD, self.position_rad - HOME_SWITCH_RAD
+            for j in np.flatnonzero(searching & (side_before * side_now <= 0) & (side_before != 0)):
+                self.position_rad[j] = HOME_SWITCH_RAD
+                self.velocity_rad_s[j] = 0.0
+                self.hold(j)
         # Plant-side faults (the drive sees fault_code and latches FAULT).
         following = position & (np.abs(self.demand_rad - self.position_rad) > self.following_window_rad)
         beyond = (self.position_rad < self.min_rad) | (self.position_rad > self.max_rad)
