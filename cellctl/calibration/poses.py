@@ -102,17 +102,22 @@ def _axis_angle(axis, angle_deg: float) -> np.ndarray:
 
 def candidate_hand_poses(board: BoardConfig, T_base_board: np.ndarray, *, max_tilt_deg: float = 35.0,
                          distances_mm: tuple[float, float] = (620.0, 720.0), rings: tuple[int, ...] = (1, 5, 6, 7),
-                         max_turn_deg: float = 40.0) -> list[tuple[np.ndarray, float, float]]:
+                         max_turn_deg: float = 40.0, aims_mm: tuple[tuple[float, float], ...] = ((0.0, 0.0),)
+                         ) -> list[tuple[np.ndarray, float, float]]:
     """(T_base_hand, tilt °, turn °) candidates: ring k of ``rings[k]`` poses at tilt
     k/(len−1)·max_tilt_deg, azimuths spread (and offset ring to ring), turns and
-    distances alternating.  Untilted, Σ_H looks along the board's z with x_H along its x."""
-    centre = transform_points(T_base_board, [[0.5 * board.squares_x * board.square_mm,
-                                              0.5 * board.squares_y * board.square_mm, 0.0]])[0]
+    distances alternating.  Untilted, Σ_H looks along the board's z with x_H along its x.
+
+    The hand aims at the board's centre moved by each of ``aims_mm`` (in Σ_B's x and y):
+    aims off the centre put the board off the middle of the images, which separates the
+    principal points from the rig's rotation (one ring set per aim, in that order)."""
+    centre_B = np.array([0.5 * board.squares_x * board.square_mm, 0.5 * board.squares_y * board.square_mm, 0.0])
     R_facing = T_base_board[:3, :3]
     turns = (0.0, max_turn_deg, -max_turn_deg, 0.5 * max_turn_deg, -0.5 * max_turn_deg)
     candidates = []
     n = 0
-    for ring, count in enumerate(rings):
+    for ring, count, centre in ((r, c, transform_points(T_base_board, [centre_B + [*aim, 0.0]])[0])
+                                for aim in aims_mm for r, c in enumerate(rings)):
         tilt = max_tilt_deg * ring / max(len(rings) - 1, 1)
         for k in range(count):
             azimuth = 2 * np.pi * (k / count + 0.5 * ring / count)

@@ -6,8 +6,9 @@ starts one :class:`CalibrationRun` at a time, in its own thread (``cellctl-calib
 1. **plan**: :func:`cellctl.calibration.poses.plan_hand_eye_poses` (the code of
    ``cellctl calibrate plan``) from the current cameras file, the board lying face
    up with its centre at ``board_xyz_mm`` (base frame) turned ``board_yaw_deg``, the
+   hand aimed at the centre and at four points around it (:data:`AIMS_MM`), the
    first IK from the arm's current joints; ``poses`` of the planned poses, spread
-   evenly over them (every tilt ring keeps a share);
+   evenly over them (every aim and tilt ring keeps a share);
 2. **per pose**: the manual joint move (:meth:`cellctl.cell.manual.LinkMotion.move_joints`:
    soft limits, safe volume and homed joints checked over the whole move before
    anything moves; the tool at manual speed), ``settle_s`` at rest, one stereo pair,
@@ -69,6 +70,10 @@ MOVE_WAIT_S = 300.0
 AT_POSE_RAD = 5e-5
 AT_REST_RAD_S = 2e-4
 AT_POSE_WAIT_S = 20.0
+#: Where the hand aims, off the board's centre in Σ_B (mm): views with the board off the
+#: middle of the images separate the principal points from the rig's rotation (on rendered
+#: runs of 12 poses the rig's rotation error fell from 0.03-0.13 deg to 0.02-0.07 deg).
+AIMS_MM = ((0.0, 0.0), (50.0, 37.5), (-50.0, -37.5), (50.0, -37.5), (-50.0, 37.5))
 #: The moves between poses at this fraction of the jog speed: slow enough that a stalled
 #: servo cycle on a loaded machine stays inside the following-error window.
 MOVE_SPEED_FRACTION = 0.5
@@ -187,7 +192,8 @@ class CalibrationRun:
         self.T_base_board = board_lying_face_up(self.board, r.board_xyz_mm, r.board_yaw_deg)
         near = np.asarray(self.motion.link.positions_rad(), dtype=float)
         planned, left_out = plan_hand_eye_poses(self.kin, self.workspace, self.cameras, self.board,
-                                                self.T_base_board, near, max_tilt_deg=r.max_tilt_deg)
+                                                self.T_base_board, near, max_tilt_deg=r.max_tilt_deg,
+                                                aims_mm=AIMS_MM)
         if len(planned) < MIN_HAND_EYE_PAIRS:
             first = f"; first left out: {left_out[0]}" if left_out else ""
             raise InputError(f"calibrate run: {len(planned)} usable pose(s) over the board at "
