@@ -420,9 +420,12 @@ def run_on_cell(
     json_out: bool = _JSON,
     socket: Optional[str] = SocketOption,
 ) -> None:
-    """Calibrate the hand cameras on the cell (Maintenance mode, group cellctl-maint): the daemon moves the
-    arm over the board lying on the belt, takes a pair and the flange pose at each planned pose, runs
-    stereo and hand-eye, and installs the new cameras.yaml when you confirm (the old one kept)."""
+    """Calibrate the hand cameras on the cell (Maintenance mode, group cellctl-maint).
+
+    The daemon moves the arm over the board lying on the belt, takes a pair and the flange pose at each
+    planned pose, runs stereo, hand-eye and a joint refinement, shows the change against the current
+    file, and installs the new cameras.yaml when you confirm (--yes or the prompt; the old one kept).
+    """
     import math
     import sys
     import time
