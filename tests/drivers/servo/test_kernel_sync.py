@@ -71,9 +71,13 @@ def test_with_kernel_sync_the_drives_follow_a_stream_on_the_periodic_sync_alone(
             time.sleep(0.01)
         assert abs(link.positions_rad()[0] - target) < 1e-4
         link.close()
-        syncs_at_close = service.drives.syncs
-        time.sleep(0.1)
-        assert service.drives.syncs == syncs_at_close  # the periodic SYNC ended with the link
+        # The periodic SYNC ends with the link: the drives' count stops growing
+        # (once they have read what a loaded machine left queued on the bus).
+        deadline, counts = time.monotonic() + 5.0, [service.drives.syncs]
+        while time.monotonic() < deadline and (len(counts) < 2 or counts[-1] != counts[-2]):
+            time.sleep(0.1)
+            counts.append(service.drives.syncs)
+        assert counts[-1] == counts[-2], counts
     finally:
         link.close()
         service.close()
