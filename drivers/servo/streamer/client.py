@@ -259,7 +259,7 @@ class StreamerServoLink:
                 raise NotConnectedError("the servo streamer's cycle has stopped", device=self.device)
             lost = [self.joint_names[j] for j in range(len(self.joint_names)) if not joints[j, shared.J_CONNECTED]]
             if lost:
-                raise NotConnectedError(f"joints not connected: {', '.join(lost)}", device=self.device)
+                raise NotConnectedError(f"no heartbeat/feedback from joint(s) {', '.join(lost)}", device=self.device)
         return joints[:, field].copy()
 
     def positions_rad(self) -> np.ndarray:
