@@ -74,6 +74,9 @@ def main() -> int:
         f"| SIGKILL of the daemon | {len(run['waiting_at_kill'])} events waiting in the outbox, all at the peer later; "
         f"`sim up --restart` had the new daemon answering after {run['restart_s']:.1f} s |",
         f"| the broker back to the last batch placed and every event at the peer | {run['after_return_s']:.1f} s |",
+        f"| items recorded / not placed (rejected or flagged, replaced by another) / operator recoveries "
+        f"(clear, reset, start after an abort of the loaded machine) | {len(run['records'])} / "
+        f"{sum(s != 'placed' for _i, s in run['records'])} / {len(run['recoveries'])} |",
         f"| whole run (sim up start to its exit {run['exit_code']}) | {run['wall_s']:.0f} s |",
         END,
     ])

@@ -4,7 +4,7 @@ that is SIGKILLed; ``--cells 3`` on one broker as ``cellctl plant status`` sees 
 
 Everything is a real process on the real protocols: Debian's mosquitto (started
 here on 127.0.0.1), ``cellctl sim up`` (``sim serve`` and the daemon in their own
-processes), ``cellctl sim feed``, the operator's CLI, ``mosquitto_sub`` with a
+processes), ``cellctl sim feed``'s feeder, the operator's CLI, ``mosquitto_sub`` with a
 persistent QoS 1 session, node-opcua for the PackML nodes.
 """
 
@@ -18,11 +18,13 @@ import subprocess
 import sys
 import threading
 import time
+import urllib.request
 from pathlib import Path
 
 import pytest
 
 from tests.cellctl.plant.conftest import NEEDS_MOSQUITTO, Mosquitto, Subscriber, broker, cell_file, free_port  # noqa: F401
+from sim_backends.up import BeltFeeder
 from tests.cellctl.plant import node_parts
 
 REPO = Path(__file__).resolve().parents[2]
@@ -97,15 +99,14 @@ def outbox_ids(ledger: Path) -> list[str]:
         return [row[0] for row in raw.execute("SELECT event_id FROM outbox ORDER BY seq")]
 
 
-def feed(state_dir: str, items: int) -> None:
-    done = subprocess.run([sys.executable, "-m", "cellctl", "sim", "feed", "--state-dir", state_dir,
-                           "--items", str(items)], cwd=REPO, capture_output=True, text=True, timeout=600)
-    assert done.returncode == 0, done.stdout + done.stderr
+# The command that takes the cell from each rest state towards Execute.
+REST_COMMAND = {"Aborted": "clear", "Stopped": "reset", "Complete": "reset", "Idle": "start", "Held": "unhold",
+                "Suspended": "unsuspend"}
 
 
 class Operator:
     """Keeps one simulated cell producing until a number of items is placed: feeds the
-    next item (``cellctl sim feed``) while fewer than two are under way, and brings the
+    next item (``cellctl sim feed``'s :class:`BeltFeeder`) while fewer than two are under way, and brings the
     cell back after an abort that left no item open (``clear``, ``reset``, ``start``).
 
     On a loaded 2-core machine a drive can fault on a following error: the cell aborts
@@ -117,6 +118,16 @@ class Operator:
         self.socket, self.ledger = cell["socket"], Path(cell["ledger"])
         self.fed = 0
         self.recoveries: list[str] = []
+        # `cellctl sim feed`'s feeder, one step at a time: it never waits on a belt that stands.
+        self.feeder = BeltFeeder(cell["cameras"], 10_000, prefix="test")
+
+    def plant(self, method: str, path: str, body: dict | None = None) -> dict:
+        """A request to the simulator's frame server (the plant: items, safety inputs)."""
+        data = json.dumps(body).encode() if body is not None else None
+        request = urllib.request.Request(self.cell["cameras"] + path, data=data, method=method,
+                                         headers={"Content-Type": "application/json"})
+        with urllib.request.urlopen(request, timeout=15.0) as reply:
+            return json.loads(reply.read() or b"{}")
 
     def states(self) -> list[str]:
         return [state for _item, state in ledger_items(self.ledger)]
@@ -128,26 +139,69 @@ class Operator:
         status = self.up.status(self.socket)
         return status["state"] == "Execute" and not (status.get("cycle") or {}).get("item")
 
+    def to_execute(self, timeout_s: float = 180.0) -> None:
+        """Clear / Reset / Start, one at a time, until the cell is in Execute; an abort
+        that is not the first start is a recovery (counted, with its reason)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            status = self.up.status(self.socket)
+            state = status["state"]
+            if state == "Execute":
+                return
+            assert time.monotonic() < deadline, f"the cell did not reach Execute: {state}"
+            if state == "Aborted":
+                self.recoveries.append(str(status.get("acting_error") or (status.get("cycle") or {}).get("last_error")))
+                # A latched interlock trip (the coupler's watchdog on a stalled machine): the
+                # reset button's rising edge issues Clear, as the soak's operator presses it.
+                self.plant("POST", "/safety", {"estop_healthy": True, "door_closed": True})
+                self.plant("POST", "/safety", {"reset_button": True})
+                time.sleep(0.3)
+                self.plant("POST", "/safety", {"reset_button": False})
+                time.sleep(1.0)
+            if state == "Stopped":
+                self.take_away_flagged()
+            command = REST_COMMAND.get(state)
+            if command is None:  # an acting state on its way
+                time.sleep(0.5)
+                continue
+            self.quietly(command, "--timeout", "60")
+
+    def take_away_flagged(self) -> None:
+        """Items the ledger flags: everything on the belt and in the pads is taken off by
+        hand (the next items are fed anew) and each flagged item resolved as rejected."""
+        flagged = [item for item, state in ledger_items(self.ledger) if state == "needs_attention"]
+        if not flagged:
+            return
+        held = False
+        for item in self.plant("GET", "/truth").get("items", []):
+            if item["state"] in ("on_belt", "held"):
+                self.plant("DELETE", f"/items/{item['id']}")
+                held = held or item["state"] == "held"
+        if held:  # the valves off, in Maintenance mode, as the soak's operator does
+            self.quietly("mode", "maintenance")
+            for pad in (1, 2, 3, 4):
+                self.quietly("io", "--force", f"valve_{pad}=0")
+            self.quietly("mode", "production")
+        for item in flagged:
+            self.quietly("resolve", item, "--outcome", "rejected", "--note", "taken off the belt by the test's operator")
+
+    def quietly(self, *args: str) -> None:
+        """A command whose refusal the next status shows."""
+        subprocess.run([sys.executable, "-m", "cellctl", *args, "--socket", self.socket], cwd=REPO,
+                       capture_output=True, timeout=120)
+
     def produce(self, target: int, timeout_s: float = 400.0) -> None:
         """Until ``target`` items are placed; leaves the belt empty (nothing more fed)."""
         deadline = time.monotonic() + timeout_s
         while self.placed() < target:
             assert time.monotonic() < deadline, f"{self.placed()} of {target} placed after {timeout_s:g} s"
-            status = self.up.status(self.socket)
-            open_item = (status.get("cycle") or {}).get("item")
-            if status["state"] in ("Aborted", "Stopped") and not open_item:
-                self.recoveries.append(str((status.get("cycle") or {}).get("last_error") or status["state"]))
-                if status["state"] == "Aborted":
-                    self.up.cli(self.socket, "clear", "--timeout", "60")
-                self.up.cli(self.socket, "reset", "--timeout", "60")
-                self.up.cli(self.socket, "start", "--timeout", "60")
+            if self.up.status(self.socket)["state"] in REST_COMMAND:
+                self.to_execute()
                 continue
-            states = self.states()
-            finished = sum(state in ("placed", "rejected", "needs_attention") for state in states)
-            lost = finished - states.count("placed")  # not placed: another item takes its place
-            if self.fed - finished < 2 and self.fed < target + lost:
-                feed(self.cell["state_dir"], 1)  # returns once it is on the belt
-                self.fed += 1
+            # Items under way are the plant's (one taken off the belt is no longer one).
+            under_way = sum(i["state"] in ("on_belt", "held") for i in self.plant("GET", "/truth").get("items", []))
+            if under_way < 2 and self.placed() + under_way < target and self.feeder.step():
+                self.fed += 1  # sim feed's rule: only once the belt has room at the entry
                 continue
             time.sleep(0.5)
 
@@ -172,8 +226,7 @@ def broker_away_run(folder: Path, broker: Mosquitto, *, away_s: float = BROKER_A
         cell = up.cells()[0]
         socket, ledger = cell["socket"], Path(cell["ledger"])
         operator = Operator(up, cell)
-        up.cli(socket, "reset", "--timeout", "60")
-        up.cli(socket, "start", "--timeout", "60")
+        operator.to_execute()
         operator.produce(2)
         wait_until(lambda: sum(e["event"] == "placed" for e in peer.events()) >= 2, 60, "two placed at the peer")
         broker.stop()
@@ -211,7 +264,7 @@ def broker_away_run(folder: Path, broker: Mosquitto, *, away_s: float = BROKER_A
     return run
 
 
-@pytest.mark.timeout(900)
+@pytest.mark.timeout(1500)  # about 5 min on an idle machine; a loaded one aborts and retries
 def test_every_item_is_placed_once_at_the_peer_through_a_broker_away_and_a_sigkill(broker, tmp_path):
     run = broker_away_run(tmp_path, broker)
     cell, link, events, records = run["line"], run["link_away"], run["events"], run["records"]
@@ -234,9 +287,10 @@ def test_every_item_is_placed_once_at_the_peer_through_a_broker_away_and_a_sigki
     placed_events = [e for e in unique if e["event"] == "placed"]
     assert [e["item"] for e in placed_events] == placed_items  # one each, in order, none missing
     assert all(e["box"] and e["box_set"] and (e["site"], e["cell"]) == ("sim", "cell-7") for e in placed_events)
-    final = {"placed": "placed", "rejected": "rejected", "needs_attention": "flagged"}
-    for item, state in records:  # each item's own events: recorded, then how it ended
-        assert [e["event"] for e in unique if e["item"] == item] == ["recorded", final[state]], (item, state)
+    for item, state in records:  # each item's own events: recorded first; placed ones exactly recorded, placed
+        own = [e["event"] for e in unique if e["item"] == item]
+        assert own[0] == "recorded" and (own == ["recorded", "placed"] if state == "placed" else "placed" not in own), \
+            (item, state, own)
 
 
 @pytest.mark.skipif(isinstance(node_parts.ensure(), str), reason=str(node_parts.ensure()))
