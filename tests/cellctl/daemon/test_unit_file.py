@@ -1,7 +1,8 @@
 """systemd/cellctl.service: ``systemd-analyze verify``, the offline security
 exposure (target ≤ 1.5, the figure docs/install.md quotes), the names it
-shares with the docs, and its system-call filter and MemoryDenyWriteExecute
-against what OpenCV's camera path does (traced with strace)."""
+shares with the docs, its system-call filter against what OpenCV's camera
+path does (traced with strace), and why it cannot have MemoryDenyWriteExecute
+(numba's JIT, refused under it)."""
 
 from __future__ import annotations
 
@@ -131,7 +132,7 @@ def _unit_filter() -> set[str]:
 
 
 @pytest.mark.skipif(STRACE is None, reason="strace is not installed (apt-get install strace)")
-def test_the_camera_path_stays_inside_the_units_syscall_filter_and_memory_deny_write_execute(tmp_path):
+def test_the_camera_path_stays_inside_the_units_syscall_filter(tmp_path):
     import cv2
     import numpy as np
 
@@ -155,11 +156,6 @@ def test_the_camera_path_stays_inside_the_units_syscall_filter_and_memory_deny_w
         if match:
             calls.setdefault(match.group(1), line)
             name, args = match.groups()
-            # MemoryDenyWriteExecute (seccomp form, systemd 252): no W+X mapping, no PROT_EXEC added later.
-            if name == "mmap":
-                assert not ("PROT_WRITE" in args and "PROT_EXEC" in args), line
-            if name in ("mprotect", "pkey_mprotect"):
-                assert "PROT_EXEC" not in args, line
             if name == "socket":
                 family = re.match(r"(AF_\w+)", args)
                 families = re.search(r"^RestrictAddressFamilies=(.*)$", UNIT.read_text(), re.M).group(1).split()
@@ -206,3 +202,34 @@ def test_the_streamer_unit_grants_real_time_and_nothing_else_beyond_the_daemons_
     assert not re.search(r"^RestrictRealtime=yes$", text, re.M)  # the one protection it must not have
     daemon = UNIT.read_text()
     assert re.search(r"^RestrictRealtime=yes$", daemon, re.M)  # the daemon keeps it: only the streamer is real time
+
+
+JIT_SNIPPET = """
+import ctypes, sys
+libc = ctypes.CDLL(None, use_errno=True)
+if libc.prctl(65, 1, 0, 0, 0) != 0:  # PR_SET_MDWE, PR_MDWE_REFUSE_EXEC_GAIN (Linux 6.3+)
+    print("no-mdwe"); sys.exit(0)
+try:
+    from cellctl.vision import kernels  # numba's llvmlite checks that it can JIT when loaded
+    import numba
+    numba.njit(lambda x: x + 1)(1)
+except Exception as err:
+    print("refused:", type(err).__name__, err)
+else:
+    print("compiled")
+"""
+
+
+def test_the_daemon_unit_has_no_memory_deny_write_execute_because_numba_cannot_jit_under_it(tmp_path):
+    """MemoryDenyWriteExecute refuses memory that gains PROT_EXEC, which LLVM's JIT
+    needs: under the kernel's own form of it (prctl PR_SET_MDWE) numba cannot
+    compile, so the daemon (the recognizer's kernels) must run without it; the
+    streamer (no JIT) keeps it."""
+    script = tmp_path / "jit.py"
+    script.write_text(JIT_SNIPPET)
+    result = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120, cwd=REPO)
+    if result.stdout.startswith("no-mdwe"):
+        pytest.skip("this kernel has no PR_SET_MDWE (Linux 6.3+)")
+    assert result.stdout.startswith("refused:") and "executable memory" in result.stdout, result.stdout + result.stderr
+    assert not re.search(r"^MemoryDenyWriteExecute=yes$", UNIT.read_text(), re.M)
+    assert re.search(r"^MemoryDenyWriteExecute=yes$", STREAMER_UNIT.read_text(), re.M)
