@@ -233,3 +233,9 @@ def test_the_daemon_unit_has_no_memory_deny_write_execute_because_numba_cannot_j
     assert result.stdout.startswith("refused:") and "executable memory" in result.stdout, result.stdout + result.stderr
     assert not re.search(r"^MemoryDenyWriteExecute=yes$", UNIT.read_text(), re.M)
     assert re.search(r"^MemoryDenyWriteExecute=yes$", STREAMER_UNIT.read_text(), re.M)
+
+
+def test_numba_caches_its_kernels_in_the_units_cache_directory():
+    text = UNIT.read_text()
+    assert re.search(r"^CacheDirectory=cellctl$", text, re.M)
+    assert re.search(r"^Environment=NUMBA_CACHE_DIR=/var/cache/cellctl/\S+$", text, re.M)
