@@ -103,6 +103,8 @@ def create_app(socket: str | Path, authenticator: Authenticator, *, sessions: Se
                     except asyncio.TimeoutError:
                         yield ": keep-alive\n\n"
                         continue
+                    if view is None:  # the panel is shutting down
+                        return
                     yield f"event: overview\ndata: {json.dumps(view, separators=(',', ':'), default=str)}\n\n"
             finally:
                 hub.unsubscribe(queue)

@@ -102,6 +102,7 @@ class Hub:
         self._items: list[dict[str, Any]] | None = None
         self._items_key: tuple[Any, ...] | None = None
         self._items_at = 0.0
+        self._loop: asyncio.AbstractEventLoop | None = None
 
     # -- subscribers (one per open event stream) -------------------------------
 
@@ -118,6 +119,18 @@ class Hub:
     def subscribers(self) -> int:
         return len(self._subscribers)
 
+    def end_streams(self) -> None:
+        """Tell every open event stream to end (``None`` in its queue): at shutdown, so that
+        the server's graceful stop does not wait for streams that never end by themselves."""
+        for queue in self._subscribers:
+            if queue.full():
+                queue.get_nowait()
+            queue.put_nowait(None)
+
+    def end_streams_threadsafe(self) -> None:
+        if self._loop is not None:
+            self._loop.call_soon_threadsafe(self.end_streams)
+
     def publish(self, view: dict[str, Any]) -> None:
         self.latest = view
         for queue in self._subscribers:
@@ -128,6 +141,7 @@ class Hub:
     # -- the loop ----------------------------------------------------------------
 
     async def run(self) -> None:
+        self._loop = asyncio.get_running_loop()
         try:
             while True:
                 self.publish(await asyncio.to_thread(self.poll))

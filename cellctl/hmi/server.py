@@ -22,6 +22,9 @@ from pathlib import Path
 
 from cellctl.errors import InputError
 
+#: At SIGTERM the open event streams are told to end; any request still open after this is cancelled (s).
+SHUTDOWN_S = 2.0
+
 
 def parse_listen(text: str) -> tuple[str, int]:
     """``HOST:PORT`` (``[V6]:PORT`` for IPv6) → (host, port)."""
@@ -68,9 +71,18 @@ def serve(listen: str, socket: Path, *, tls_cert: Path | None = None, tls_key: P
     app = create_app(socket, PamAuthenticator(pam_service), secure_cookie=tls_cert is not None)
     config = uvicorn.Config(app, host=host, port=port, log_level="warning", access_log=False,
                             ssl_certfile=str(tls_cert) if tls_cert else None,
-                            ssl_keyfile=str(tls_key) if tls_key else None, lifespan="on")
+                            ssl_keyfile=str(tls_key) if tls_key else None, lifespan="on",
+                            timeout_graceful_shutdown=SHUTDOWN_S)
     # uvicorn shuts down gracefully on SIGTERM/SIGINT, then raises the signal again under the
     # handlers it found: no-op ones make that graceful end exit 0, like the daemon's.
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: None)
-    uvicorn.Server(config).run()
+    server = uvicorn.Server(config)
+    stop = server.handle_exit
+
+    def handle_exit(sig, frame) -> None:
+        app.state.hub.end_streams_threadsafe()
+        stop(sig, frame)
+
+    server.handle_exit = handle_exit  # type: ignore[method-assign]  # capture_signals installs it at run()
+    server.run()

@@ -197,8 +197,15 @@ def test_without_a_daemon_the_overview_says_so_and_shows_no_state(tmp_path):
     panel = Panel(tmp_path / "none.sock", tmp_path / "hmi.log", connected=False)
     try:
         status, overview = Browserless(panel.url).call("GET", "/api/overview")
+        stream = urllib.request.urlopen(panel.url + "/events", timeout=30)
+        assert stream.readline() == b"event: overview\n"
     finally:
+        started = time.monotonic()
+        # SIGTERM with an event stream open: the stream is ended, the panel exits 0 (not killed).
         assert panel.close() == 0
+    with stream:
+        assert b"no daemon at" in stream.read()  # the rest of the stream, to its end
+    assert time.monotonic() - started < 15
     assert status == 200 and overview["connected"] is False and "state" not in overview
     assert "no daemon at" in overview["error"]
 
