@@ -20,9 +20,8 @@ def hmi(
 ) -> None:
     """Serve the operator panel: the overview without login, actions for logged-in users (PAM).
 
-    A client of the daemon's control socket like the CLI; every action is checked by
-    the daemon against the user's own groups (the panel runs in group cellctl-hmi).
-    """
+    A client of the daemon's control socket like the CLI; the daemon checks every action against the user's own groups (the panel runs in group cellctl-hmi). Exit 0 after SIGTERM/SIGINT; docs/hmi.md.
+    """  # noqa: E501  (one line: rich keeps the docstring's line breaks)
     from cellctl.hmi.server import serve
 
     serve(listen, socket_path(socket), tls_cert=tls_cert, tls_key=tls_key, pam_service=pam_service)

@@ -20,7 +20,7 @@ import ipaddress
 import signal
 from pathlib import Path
 
-from cellctl.errors import InputError
+from cellctl.errors import ConfigError, InputError
 
 #: At SIGTERM the open event streams are told to end; any request still open after this is cancelled (s).
 SHUTDOWN_S = 2.0
@@ -61,13 +61,17 @@ def check_listen(host: str, tls_cert: Path | None, tls_key: Path | None) -> None
 def serve(listen: str, socket: Path, *, tls_cert: Path | None = None, tls_key: Path | None = None,
           pam_service: str = "login") -> None:
     """Run the panel until SIGTERM/SIGINT, then return (exit code 0)."""
-    import uvicorn
-
-    from cellctl.hmi.app import create_app
-    from cellctl.hmi.auth import PamAuthenticator
-
     host, port = parse_listen(listen)
     check_listen(host, tls_cert, tls_key)
+    try:
+        import pam  # noqa: F401  (python-pam, for PamAuthenticator)
+        import uvicorn
+
+        from cellctl.hmi.app import create_app  # starlette
+    except ImportError as err:  # the hmi extra
+        raise ConfigError(f"cellctl hmi: needs {err.name or 'its libraries'} (pip install 'cellctl[hmi]')") from err
+    from cellctl.hmi.auth import PamAuthenticator
+
     app = create_app(socket, PamAuthenticator(pam_service), secure_cookie=tls_cert is not None)
     config = uvicorn.Config(app, host=host, port=port, log_level="warning", access_log=False,
                             ssl_certfile=str(tls_cert) if tls_cert else None,
