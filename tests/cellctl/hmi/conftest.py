@@ -39,9 +39,10 @@ def _exists(lookup, name: str) -> bool:
     return True
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def panel_users():
-    """The users of :data:`USERS` (and the cellctl groups that were missing, removed after)."""
+    """The users of :data:`USERS` (and the cellctl groups that were missing, removed after the
+    module: other tests check what the daemon does when a group does not exist)."""
     if os.geteuid() != 0 or not all(shutil.which(t) for t in ("useradd", "groupadd", "chpasswd")):
         pytest.skip("real users with passwords (PAM) need root and useradd/groupadd/chpasswd")
     created = []
