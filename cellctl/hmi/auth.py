@@ -21,6 +21,15 @@
 >>> store.clock = lambda: 61.0
 >>> store.get(session.token) is None
 True
+
+A session in use still ends ``max_s`` after its login:
+
+>>> session = store.create("bob", Level.VIEW)          # at t = 61
+>>> for t in range(100, 1000, 50):
+...     store.clock = lambda t=t: float(t)
+...     alive = store.get(session.token) is not None
+...     if not alive: print("ended at", t); break
+ended at 700
 """
 
 from __future__ import annotations
