@@ -165,20 +165,23 @@ class Load:
 
 # ------------------------------------------------------------------- the runs
 def stream_for(link, seconds: float, stamps: list[float] | None) -> dict:
-    """The cosine move back and forth (0.3 rad × (1 − cos πt) per leg) for ``seconds``."""
+    """Cosine moves between two postures 0.6 rad apart per joint (2 s each) for ``seconds``;
+    each leg starts where the arm is, so a leg that ended early does not make the next drift."""
     link.enable(timeout_s=5.0)
     ended_early, legs = [], 0
     deadline = time.monotonic() + seconds
-    sign = 1.0
+    home = link.positions_rad()
+    away = home + 0.6 * np.array([1, -1, 1, 1, 1, 1, 1.0])
+    goal = away
     while time.monotonic() < deadline:
         start = link.positions_rad()
 
-        def source(k, t_s, start=start, sign=sign):
+        def source(k, t_s, start=start, goal=goal):
             if stamps is not None:
                 stamps.append(time.monotonic())
             if t_s > 2.0:
                 raise StopIteration
-            return start + sign * 0.3 * (1.0 - np.cos(np.pi * t_s / 2.0)) * np.array([1, -1, 1, 1, 1, 1, 1.0])
+            return start + (goal - start) * 0.5 * (1.0 - np.cos(np.pi * t_s / 2.0))
 
         link.start_stream(source)
         link.wait_stream(20.0)
@@ -193,7 +196,7 @@ def stream_for(link, seconds: float, stamps: list[float] | None) -> dict:
                 except DriverError:
                     continue
         legs += 1
-        sign = -sign
+        goal = home if goal is away else away
     return {"legs": legs, "ended_early": ended_early}
 
 
@@ -295,7 +298,7 @@ def main() -> None:
         row("servo streamer process (after)", results["streamer"]),
         "",
         "Following error: |position demand − position actual| of every joint in the simulated drives, sampled "
-        "every 2 ms; the drives fault (0x8611) above their window.  A stream that ended early (a fault, a "
+        "every 2 ms; the drives fault (0x8611) above their window.  Moves: 0.6 rad per joint in 2 s, a cosine profile (peak 0.47 rad/s).  A stream that ended early (a fault, a "
         "starved ring) is reset and the next leg started.",
         END,
     ]
