@@ -160,6 +160,9 @@ class Operator:
                 time.sleep(1.0)
             if state == "Stopped":
                 self.take_away_flagged()
+                boxes = (status.get("cycle") or {}).get("boxes") or {}
+                if boxes and not boxes.get("free"):  # items not placed used boxes too: a new set
+                    self.quietly("boxes", "exchange", "--note", "shipped by the test's operator")
             command = REST_COMMAND.get(state)
             if command is None:  # an acting state on its way
                 time.sleep(0.5)
@@ -267,6 +270,9 @@ def broker_away_run(folder: Path, broker: Mosquitto, *, away_s: float = BROKER_A
 @pytest.mark.timeout(1500)  # about 5 min on an idle machine; a loaded one aborts and retries
 def test_every_item_is_placed_once_at_the_peer_through_a_broker_away_and_a_sigkill(broker, tmp_path):
     run = broker_away_run(tmp_path, broker)
+    print(f"broker away {run['away_s']:.1f} s, {len(run['waiting_at_kill'])} events waiting at the SIGKILL, "
+          f"{len(run['events'])} events at the peer ({len({e['id'] for e in run['events']})} unique), "
+          f"{len(run['records'])} items recorded, recoveries {run['recoveries']}, {run['wall_s']:.0f} s")
     cell, link, events, records = run["line"], run["link_away"], run["events"], run["records"]
     assert (cell["cell"], cell["site"], cell["mqtt"], cell["restarts"]) == ("cell-7", "sim", broker.url, 0)
     # While the broker was away: cellctl status said so, events waited in the outbox.
