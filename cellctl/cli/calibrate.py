@@ -20,7 +20,7 @@ from typing import Optional
 
 import typer
 
-from cellctl.cli.common import console, emit_json, err_console
+from cellctl.cli.common import console, emit_json, err_console, write_image
 from cellctl.cli.ops import SocketOption
 from cellctl.errors import InputError
 
@@ -120,11 +120,10 @@ def _write_coverage(path: Optional[Path], cams, found) -> None:
     if path is None:
         return
     from cellctl.calibration.report import coverage_picture
-    from cellctl.cli.vision import _write_image
 
     picture = coverage_picture([("left", tuple(cams.left.image_size), [p.left for p in found]),
                                 ("right", tuple(cams.right.image_size), [p.right for p in found])])
-    _write_image(path, picture)
+    write_image(path, picture)
 
 
 def _header(command: str, pairs: Path, used: int, rms: float) -> str:
@@ -257,7 +256,6 @@ def model_camera(
     from cellctl.calibration.model_camera import MAX_AXIS_TILT_DEG, ModelView, calibrate_model_camera
     from cellctl.calibration.report import camera_warnings, coverage_picture
     from cellctl.calibration.views import DropLog, read_view
-    from cellctl.cli.vision import _write_image
 
     out_console = _report(json_out)
     if not (math.isfinite(board_thickness_mm) and 0.0 <= board_thickness_mm < 100.0):
@@ -284,7 +282,7 @@ def model_camera(
                         f"(the vision contract assumes 0, at most {MAX_AXIS_TILT_DEG:g}): level the camera")
     new = result.cameras(cams)
     if coverage is not None:
-        _write_image(coverage, coverage_picture([("model", size, [v.detection for v in result.views])]))
+        write_image(coverage, coverage_picture([("model", size, [v.detection for v in result.views])]))
     write_cameras(out, new, _header("model", images, len(result.views), result.rms_px))
 
     _views_table(out_console, "model camera calibration: reprojection per view", [v.label for v in result.views],

@@ -11,7 +11,7 @@ from typing import Any
 import typer
 from rich.console import Console
 
-from cellctl.errors import KNOWN_ERRORS, CellError, DriverConfigError, InvalidArgumentError
+from cellctl.errors import KNOWN_ERRORS, CellError, DriverConfigError, InputError, InvalidArgumentError
 
 # Human output goes to stderr when --json is given, so stdout stays parseable.
 console = Console(highlight=False)
@@ -84,6 +84,18 @@ def folding_table(title: str, columns: Iterable[str], *, justify: str = "left") 
     for column in columns:
         table.add_column(column, overflow="fold", justify=justify)
     return table
+
+
+def write_image(path, image) -> None:
+    """``image`` into ``path`` (the format from its extension); InputError (exit 2) naming the path."""
+    import cv2
+
+    try:
+        ok = cv2.imwrite(str(path), image)
+    except cv2.error as err:
+        raise InputError(f"{path}: cannot write image ({err.msg.strip() if hasattr(err, 'msg') else err})") from err
+    if not ok:
+        raise InputError(f"{path}: cannot write image (unknown extension or folder missing)")
 
 
 def emit_json(obj: Any) -> None:

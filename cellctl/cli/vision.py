@@ -13,22 +13,11 @@ from typing import Optional
 
 import typer
 
-from cellctl.cli.common import console, emit_json, err_console
+from cellctl.cli.common import console, emit_json, err_console, write_image
 from cellctl.errors import InputError
 
 model_app = typer.Typer(help="Photo models of items (cloth paper §3.2).", no_args_is_help=True)
 plot_app = typer.Typer(help="Diagnostic pictures.", no_args_is_help=True)
-
-
-def _write_image(path: Path, image) -> None:
-    import cv2
-
-    try:
-        ok = cv2.imwrite(str(path), image)
-    except cv2.error as err:
-        raise InputError(f"{path}: cannot write image ({err.msg.strip() if hasattr(err, 'msg') else err})") from err
-    if not ok:
-        raise InputError(f"{path}: cannot write image (unknown extension or folder missing)")
 
 
 def _load_model(path: Path):
@@ -145,7 +134,7 @@ def recognize(
 
             picture = overlay(recognizer.scorer, left_image, right_image,
                               (result.x_mm, result.y_mm, result.z_mm, result.theta_deg), result.scale, result.found)
-            _write_image(overlay_out, picture)
+            write_image(overlay_out, picture)
         if json_out:
             emit_json(row)
         else:
@@ -205,7 +194,7 @@ def plot_fitness_command(
     scorer = recognizer.ga_scorer
     features = scorer.features(left_image, right_image)
     maps = fitness_maps(scorer, features, pose, span_mm=span_mm)
-    _write_image(out, plot_fitness(maps, pose, title=f"{model.name}: found={result.found}"))
+    write_image(out, plot_fitness(maps, pose, title=f"{model.name}: found={result.found}"))
     peak = divmod(int(maps["xy"].argmax()), maps["xy"].shape[1])
     summary = {
         "out": str(out), **{k: round(v, 3) for k, v in zip(("x_mm", "y_mm", "z_mm", "theta_deg"), pose)},
