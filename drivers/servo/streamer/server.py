@@ -39,6 +39,7 @@ import gc
 import os
 import secrets
 import socket
+import sys
 import threading
 import time
 from multiprocessing.connection import Connection, Listener
@@ -58,7 +59,8 @@ from drivers.servo.streamer.stopping import StopLimits
 LINK_METHODS = frozenset({"enable", "disable", "fault_reset", "home", "request_quick_stop", "unconfirmed_stops",
                           "quick_stop", "read_object"})
 TIMING_SAMPLES = 1 << 16
-TIMING_REPORT_S = 60.0  # how often the cycle's timing goes into the log
+TIMING_REPORT_S = 60.0
+SWITCH_INTERVAL_S = 0.0005  # how often the cycle's timing goes into the log
 
 
 def key_path(socket_path: str) -> str:
@@ -128,6 +130,9 @@ class StreamerServer:
     def start(self) -> None:
         """Lock memory, set the scheduling, open the bus, then the socket."""
         self.realtime = self._go_realtime()
+        # The cycle thread shares the interpreter with the bus reader threads: hand the
+        # GIL over every 0.5 ms instead of 5 ms, so a due cycle waits less for it.
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
         folder = os.path.dirname(os.path.abspath(self.socket_path))
         os.makedirs(folder, mode=0o750, exist_ok=True)
         if _answers(self.socket_path):
