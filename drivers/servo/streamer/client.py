@@ -51,7 +51,7 @@ from drivers.servo import cia402
 from drivers.servo.config import ServoConfig
 from drivers.servo.link import JointState, _ScaledClock
 from drivers.servo.streamer import shared
-from drivers.servo.streamer.server import block_path, decode_error, key_path
+from drivers.servo.streamer.server import decode_error, key_path, lock_held
 
 _FEED_BATCH = 16
 
@@ -92,8 +92,8 @@ class StreamerServoLink:
         if self.block is not None:
             return
         deadline = time.monotonic() + (timeout_s or self.settings.attach_timeout_s)
-        if self.settings.spawn and not self._answers():
-            self._spawn()
+        if self.settings.spawn and not self._answers() and not lock_held(self.settings.socket):
+            self._spawn()  # (a streamer that holds the lock but does not answer yet is starting: wait for it)
         while True:
             try:
                 with open(key_path(self.settings.socket), "rb") as file:
@@ -101,7 +101,8 @@ class StreamerServoLink:
                 self._connection()  # attaches
                 break
             except (OSError, EOFError, NotConnectedError) as err:
-                if self._spawned is not None and self._spawned.poll() is not None:
+                if self._spawned is not None and self._spawned.poll() is not None and not lock_held(self.settings.socket):
+                    # (a streamer that lost the race for the lock to another one: attach to that one)
                     raise NotConnectedError(f"the servo streamer exited with {self._spawned.returncode} before it "
                                             f"answered; see {self._spawn_log_path()}", device=self.device) from err
                 if time.monotonic() > deadline:

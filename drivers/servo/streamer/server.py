@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import fcntl
 import ctypes.util
 import gc
 import os
@@ -65,6 +66,26 @@ SWITCH_INTERVAL_S = 0.0005  # how often the cycle's timing goes into the log
 
 def key_path(socket_path: str) -> str:
     return socket_path + ".key"
+
+
+def lock_path(socket_path: str) -> str:
+    """Held (flock) by the one streamer of ``socket_path`` for its whole life."""
+    return socket_path + ".lock"
+
+
+def lock_held(socket_path: str) -> bool:
+    """Whether a streamer holds the lock of ``socket_path`` (it may not answer yet)."""
+    try:
+        fd = os.open(lock_path(socket_path), os.O_RDONLY)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        return False
+    except OSError:
+        return True
+    finally:
+        os.close(fd)
 
 
 def block_path(socket_path: str) -> str:
@@ -110,6 +131,7 @@ class StreamerServer:
         self.link = None
         self.block: shared.SharedBlock | None = None
         self._listener: Listener | None = None
+        self._lock_fd: int | None = None
         self._lock = threading.RLock()
         self._owner: _Owner | None = None
         self._orphan_since: float | None = time.monotonic()
@@ -135,6 +157,16 @@ class StreamerServer:
         sys.setswitchinterval(SWITCH_INTERVAL_S)
         folder = os.path.dirname(os.path.abspath(self.socket_path))
         os.makedirs(folder, mode=0o750, exist_ok=True)
+        # One streamer per socket, so never two masters on one bus: the lock is taken
+        # before the bus is opened and held until the process ends.
+        fd = os.open(lock_path(self.socket_path), os.O_RDWR | os.O_CREAT, 0o600)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            raise CommandRefusedError(f"another servo streamer runs for {self.socket_path} "
+                                      f"(it holds {lock_path(self.socket_path)})") from None
+        self._lock_fd = fd
         if _answers(self.socket_path):
             raise CommandRefusedError(f"a servo streamer already answers on {self.socket_path}")
         capacity = max(256, int(self.settings.ring_seconds / self.config.period_s))
@@ -208,6 +240,9 @@ class StreamerServer:
             self.block.header[shared.H_LINK_OPEN] = 0
             self.block.close(unlink=True)
             self.block = None
+        if self._lock_fd is not None:
+            os.close(self._lock_fd)  # the lock goes with it; the file stays (unlinking it would race)
+            self._lock_fd = None
 
     # ------------------------------------------------------------- realtime
     def _go_realtime(self) -> dict[str, str]:

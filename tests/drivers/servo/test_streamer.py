@@ -191,6 +191,18 @@ def test_a_killed_owner_leaves_the_arm_stopped_and_a_new_owner_takes_over(tmp_pa
         close_rig(rig)
 
 
+def test_a_second_streamer_for_the_same_socket_refuses_to_open_the_bus(streamer_rig):
+    """Never two masters on one bus: the second exits 1 naming the lock, the first keeps serving."""
+    link = streamer_rig.link
+    config = link.config.model_copy(update={"backend": "canopen"})
+    result = subprocess.run([sys.executable, "-m", "drivers.servo.streamer", "--config-json", "-"],
+                            input=config.model_dump_json(), capture_output=True, text=True, timeout=60)
+    assert result.returncode == 1
+    assert "another servo streamer runs for" in result.stderr and "Traceback" not in result.stderr
+    link.enable(timeout_s=5.0)
+    assert all(s.power_state == PowerState.OPERATION_ENABLED for s in link.states().values())
+
+
 def test_a_bad_configuration_is_one_line_and_exit_2():
     result = subprocess.run([sys.executable, "-m", "drivers.servo.streamer", "--config-json", "-"],
                             input=json.dumps({"period_s": -1}), capture_output=True, text=True, timeout=60)
