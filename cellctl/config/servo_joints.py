@@ -14,8 +14,8 @@ and checked against it where it does: a range or speed that disagrees is a
 >>> from cellctl.kinematics.config import ArmConfig
 >>> from drivers.servo.config import ServoConfig
 >>> arm = ArmConfig()
->>> servo = ServoConfig.model_validate({"joints": [
-...     {**j.model_dump(), "max_rad": 1.7} if j.name == "S2" else j.model_dump() for j in ServoConfig().joints]})
+>>> ranges = [j.model_dump(exclude={"max_acceleration_rad_s2", "max_jerk_rad_s3"}) for j in ServoConfig().joints]
+>>> servo = ServoConfig.model_validate({"joints": [{**j, "max_rad": 1.7} if j["name"] == "S2" else j for j in ranges]})
 >>> check_servo_joints(servo, arm, source="cell.yaml", arm_source="arm.yaml")
 Traceback (most recent call last):
 ...

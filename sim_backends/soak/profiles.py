@@ -8,7 +8,7 @@ with a one-line error that lists the allowed ones.
 >>> get_profile("nightly")
 Traceback (most recent call last):
 ...
-cellctl.errors.ConfigError: --faults: unknown profile 'nightly'; allowed: ci, full
+cellctl.errors.ConfigError: --faults: unknown profile 'nightly'; allowed: ci, full, none
 >>> sorted(set(FAULT_KINDS) - set(PLANT_KINDS))
 ['daemon_kill', 'hold', 'stop']
 """

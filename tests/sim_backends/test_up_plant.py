@@ -36,6 +36,10 @@ ITEMS = 12
 # How long the broker stays away at least (the figure; the cell's work during
 # it -- a batch of items, a SIGKILL, a restart, another batch -- takes about as long).
 BROKER_AWAY_S = 60.0
+# The suite runs the same scenario smaller, to keep CI within its time: the issue's
+# figures (12 items, 60 s away) come from bench/plant_sim_up.py (docs/plant.md).
+CI_ITEMS = 6
+CI_BROKER_AWAY_S = 20.0
 
 
 class Up:
@@ -269,7 +273,7 @@ def broker_away_run(folder: Path, broker: Mosquitto, *, away_s: float = BROKER_A
 
 @pytest.mark.timeout(1500)  # about 5 min on an idle machine; a loaded one aborts and retries
 def test_every_item_is_placed_once_at_the_peer_through_a_broker_away_and_a_sigkill(broker, tmp_path):
-    run = broker_away_run(tmp_path, broker)
+    run = broker_away_run(tmp_path, broker, away_s=CI_BROKER_AWAY_S, items=CI_ITEMS)
     print(f"broker away {run['away_s']:.1f} s, {len(run['waiting_at_kill'])} events waiting at the SIGKILL, "
           f"{len(run['events'])} events at the peer ({len({e['id'] for e in run['events']})} unique), "
           f"{len(run['records'])} items recorded, recoveries {run['recoveries']}, {run['wall_s']:.0f} s")
@@ -281,7 +285,7 @@ def test_every_item_is_placed_once_at_the_peer_through_a_broker_away_and_a_sigki
     assert "NOT connected to " + broker.url in run["status_text_away"] and "plant last error" in run["status_text_away"]
     assert run["waiting_at_kill"], "nothing waited in the outbox at the SIGKILL"
     assert run["restarted"]["daemon_pid"] != cell["daemon_pid"]
-    assert run["away_s"] >= BROKER_AWAY_S
+    assert run["away_s"] >= CI_BROKER_AWAY_S
     assert run["link_after"]["connected"] is True and run["link_after"]["outbox_waiting"] == 0, run["link_after"]
     assert run["exit_code"] == 0
     unique = list({e["id"]: e for e in events}.values())
@@ -289,7 +293,7 @@ def test_every_item_is_placed_once_at_the_peer_through_a_broker_away_and_a_sigki
     assert [e["seq"] for e in unique] == sorted(e["seq"] for e in unique)
     assert set(run["waiting_at_kill"]) <= {e["id"] for e in unique}  # they waited through the SIGKILL
     placed_items = [item for item, state in records if state == "placed"]
-    assert len(placed_items) == ITEMS, records
+    assert len(placed_items) == CI_ITEMS, records
     placed_events = [e for e in unique if e["event"] == "placed"]
     assert [e["item"] for e in placed_events] == placed_items  # one each, in order, none missing
     assert all(e["box"] and e["box_set"] and (e["site"], e["cell"]) == ("sim", "cell-7") for e in placed_events)
