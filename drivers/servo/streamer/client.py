@@ -92,8 +92,7 @@ class StreamerServoLink:
         if self.block is not None:
             return
         deadline = time.monotonic() + (timeout_s or self.settings.attach_timeout_s)
-        if self.settings.spawn and not self._answers() and not lock_held(self.settings.socket):
-            self._spawn()  # (a streamer that holds the lock but does not answer yet is starting: wait for it)
+        spawns = 0
         while True:
             try:
                 with open(key_path(self.settings.socket), "rb") as file:
@@ -101,11 +100,18 @@ class StreamerServoLink:
                 self._connection()  # attaches
                 break
             except (OSError, EOFError, NotConnectedError) as err:
-                if self._spawned is not None and self._spawned.poll() is not None and not lock_held(self.settings.socket):
-                    # (a streamer that lost the race for the lock to another one: attach to that one)
-                    raise NotConnectedError(f"the servo streamer exited with {self._spawned.returncode} before it "
-                                            f"answered; see {self._spawn_log_path()}", device=self.device) from err
-                if time.monotonic() > deadline:
+                # With spawn: start one when none runs.  A streamer that holds the lock but
+                # does not answer is starting or ending: wait, and start one once it is gone.
+                ours_running = self._spawned is not None and self._spawned.poll() is None
+                if (self.settings.spawn and not ours_running and not lock_held(self.settings.socket)
+                        and not self._answers()):
+                    if spawns == 3:
+                        raise NotConnectedError(f"the servo streamer exited before it answered, three times; see "
+                                                f"{self._spawn_log_path()}", device=self.device) from err
+                    self._close_spawn_log()
+                    self._spawn()
+                    spawns += 1
+                elif time.monotonic() > deadline:
                     raise NotConnectedError(f"no servo streamer answers on {self.settings.socket}: {err}",
                                             device=self.device) from err
                 time.sleep(0.05)
@@ -147,6 +153,9 @@ class StreamerServoLink:
             deadline = time.monotonic() + 10.0
             while os.path.exists(self.settings.socket) and time.monotonic() < deadline:
                 time.sleep(0.02)
+        self._close_spawn_log()
+
+    def _close_spawn_log(self) -> None:
         if self._spawn_log is not None:
             self._spawn_log.close()
             self._spawn_log = None
