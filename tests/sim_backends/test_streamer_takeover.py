@@ -17,6 +17,7 @@ import numpy as np
 from sim_backends.harness.configs import absolute_encoder_cell, daemon_config, run_config
 from sim_backends.harness.processes import DaemonProcess, SimProcess
 from sim_backends.run import RunOptions
+from tests.cellctl.daemon.conftest import wait_for
 
 REPO = Path(__file__).resolve().parents[2]
 SPEED = 2.0
@@ -24,16 +25,6 @@ SPEED = 2.0
 
 def _pads(sim: SimProcess) -> np.ndarray:
     return np.asarray(sim.truth()["pads_mm"], dtype=float)
-
-
-def _wait(predicate, timeout_s: float, what: str):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.1)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
 def test_a_daemon_killed_mid_move_leaves_the_arm_stopped_and_the_next_daemon_moves_it(tmp_path):
@@ -51,7 +42,7 @@ def test_a_daemon_killed_mid_move_leaves_the_arm_stopped_and_the_next_daemon_mov
         # A long step of S1 (30 deg at jog speed); the daemon dies half way.
         first.command("jog_joint", joint="S1", step_deg=-30.0)
         before = _pads(sim)
-        _wait(lambda: np.max(np.abs(_pads(sim) - before)) > 20.0, 60.0, "the arm moving")
+        wait_for(lambda: np.max(np.abs(_pads(sim) - before)) > 20.0, 60.0, "the arm moving", poll_s=0.1)
         first.kill()
         # The streamer stops it, jerk-limited: the pads come to rest, no drive faulted.
         time.sleep(1.0)
