@@ -33,7 +33,6 @@ is called ahead of the motion, not once per cycle.
 
 from __future__ import annotations
 
-import json
 import os
 import subprocess
 import sys
@@ -45,7 +44,7 @@ from typing import Iterable
 
 import numpy as np
 
-from drivers.errors import CommandRefusedError, DriverError, DriverTimeoutError, MotionAbortedError, NotConnectedError
+from drivers.errors import CommandRefusedError, DriverError, MotionAbortedError, NotConnectedError
 from drivers.logs import get_logger
 from drivers.servo import cia402
 from drivers.servo.config import ServoConfig
