@@ -218,6 +218,15 @@ def cli_json(result) -> dict:
     return json.loads(result.stdout.strip().splitlines()[-1])
 
 
+def account_exists(lookup, name: str) -> bool:
+    """Whether ``lookup(name)`` (``pwd.getpwnam``, ``grp.getgrnam``) finds the user or group."""
+    try:
+        lookup(name)
+    except KeyError:
+        return False
+    return True
+
+
 def wait_for(predicate, timeout_s: float, what: str, poll_s: float = 0.5):
     """``predicate()``'s first true value, polled; AssertionError naming ``what`` after ``timeout_s``."""
     deadline = time.monotonic() + timeout_s

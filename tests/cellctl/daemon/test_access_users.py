@@ -20,6 +20,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.cellctl.daemon.conftest import account_exists
+
 from tests.cellctl.daemon.conftest import PYTHON, REPO, Daemon
 
 pytestmark = [
@@ -39,23 +41,15 @@ USERS = {
 }
 
 
-def _exists(lookup, name: str) -> bool:
-    try:
-        lookup(name)
-    except KeyError:
-        return False
-    return True
-
-
 @pytest.fixture(scope="module")
 def users():
     created_groups = []
     for group in GROUP_NAMES:
-        if not _exists(grp.getgrnam, group):
+        if not account_exists(grp.getgrnam, group):
             subprocess.run(["groupadd", group], check=True)
             created_groups.append(group)
     for user, groups in USERS.items():
-        if _exists(pwd.getpwnam, user):  # left over from an interrupted run
+        if account_exists(pwd.getpwnam, user):  # left over from an interrupted run
             subprocess.run(["userdel", user], check=True)
         command = ["useradd", "-M", "-s", "/usr/sbin/nologin", "-U"]
         if groups:

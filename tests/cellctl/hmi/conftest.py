@@ -20,6 +20,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.cellctl.daemon.conftest import account_exists
+
 REPO = Path(__file__).resolve().parents[3]
 GROUP_NAMES = ("cellctl-view", "cellctl-operator", "cellctl-maint")
 #: user → (groups, password); the password is set with chpasswd and checked through PAM.
@@ -31,14 +33,6 @@ USERS = {
 PANEL_START_S = 60.0
 
 
-def _exists(lookup, name: str) -> bool:
-    try:
-        lookup(name)
-    except KeyError:
-        return False
-    return True
-
-
 @pytest.fixture(scope="module")
 def panel_users():
     """The users of :data:`USERS` (and the cellctl groups that were missing, removed after the
@@ -47,11 +41,11 @@ def panel_users():
         pytest.skip("real users with passwords (PAM) need root and useradd/groupadd/chpasswd")
     created = []
     for group in GROUP_NAMES:
-        if not _exists(grp.getgrnam, group):
+        if not account_exists(grp.getgrnam, group):
             subprocess.run(["groupadd", group], check=True)
             created.append(group)
     for user, (groups, password) in USERS.items():
-        if _exists(pwd.getpwnam, user):  # left over from an interrupted run
+        if account_exists(pwd.getpwnam, user):  # left over from an interrupted run
             subprocess.run(["userdel", user], check=True)
         subprocess.run(["useradd", "-M", "-s", "/usr/sbin/nologin", "-U", *(["-G", ",".join(groups)] if groups else []),
                         user], check=True)
