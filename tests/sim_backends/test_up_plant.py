@@ -218,12 +218,14 @@ def broker_away_run(folder: Path, broker: Mosquitto, *, away_s: float = BROKER_A
     """Must-show 1 as a script: ``items`` items placed through ``sim up --mqtt``, in three batches.
 
     The broker stops once the peer has two ``placed`` events and stays away for at
-    least ``away_s``; while it is away the first batch ends, the daemon is SIGKILLed
+    least ``away_s``; while it is away the first batch ends (at least one item placed), the daemon is SIGKILLed
     between two items (events waiting in the outbox), ``sim up --restart`` starts it
     again, the operator resets and starts, the second batch is placed; then the
     broker comes back and the last batch runs.  Returns what the test asserts and
     the bench reports (docs/plant.md)."""
     batch = items // 3
+    # At least one item is placed while the broker is away, so events wait in the outbox at the SIGKILL.
+    while_away = max(3, items - 2 * batch)
     peer = Subscriber(broker, "cellctl/+/+/events", folder / "sub.txt")
     time.sleep(0.3)  # its session exists before the first event
     began = time.monotonic()
@@ -238,7 +240,7 @@ def broker_away_run(folder: Path, broker: Mosquitto, *, away_s: float = BROKER_A
         wait_until(lambda: sum(e["event"] == "placed" for e in peer.events()) >= 2, 60, "two placed at the peer")
         broker.stop()
         away_since = time.monotonic()
-        operator.produce(items - 2 * batch)
+        operator.produce(while_away)
         wait_until(operator.between_items, 120, "the cycle between items")
         run["link_away"] = up.status(socket)["plant"]["mqtt"]
         run["status_text_away"] = up.cli(socket, "status")
