@@ -1,5 +1,11 @@
 """Fixtures of the panel's tests: the cell PC's test users (real accounts with a
-password, checked by PAM; root only), and ``cellctl hmi`` in its own process."""
+password, checked by PAM; root only), ``cellctl hmi`` in its own process, and for the
+browser tests ``cellctl sim up`` with a panel on it (``cell``, one per module), headless
+Debian chromium driven by Playwright (``browser``), and where screenshots go (``shots``).
+
+Nothing downloads a browser build: Playwright is pointed at /usr/bin/chromium (.ci/run
+installs it).  ``CELLCTL_HMI_SCREENSHOTS=docs/img`` writes the screenshots of
+docs/hmi.md there (otherwise into the test's temporary folder)."""
 
 from __future__ import annotations
 
@@ -26,11 +32,22 @@ REPO = Path(__file__).resolve().parents[3]
 GROUP_NAMES = ("cellctl-view", "cellctl-operator", "cellctl-maint")
 #: user → (groups, password); the password is set with chpasswd and checked through PAM.
 USERS = {
+    "ctltest-hmi-maint": (("cellctl-view", "cellctl-operator", "cellctl-maint"), "maint-Passw0rd"),
     "ctltest-hmi-op": (("cellctl-view", "cellctl-operator"), "op-Passw0rd"),
     "ctltest-hmi-view": (("cellctl-view",), "view-Passw0rd"),
     "ctltest-hmi-none": ((), "none-Passw0rd"),
 }
 PANEL_START_S = 60.0
+CHROMIUM = Path("/usr/bin/chromium")
+#: The plant's clock in the browser tests (``sim up --speed``).
+SIM_SPEED = "5"
+TIMEOUT_MS = 30_000
+
+
+def level_of(user: str) -> str:
+    """The level the groups of ``user`` (:data:`USERS`) give, as the panel names it."""
+    groups = USERS[user][0]
+    return next((level for level in ("maint", "operator", "view") if f"cellctl-{level}" in groups), "none")
 
 
 @pytest.fixture(scope="module")
@@ -124,3 +141,64 @@ class Browserless:
 
     def command(self, cmd: str, csrf: str | None) -> tuple[int, dict]:
         return self.call("POST", "/api/command", {"cmd": cmd}, headers={"X-CSRF-Token": csrf} if csrf else {})
+
+
+# -- the browser tests --------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def cell(tmp_path_factory, panel_users):
+    """``cellctl sim up`` and a panel on its socket, for one test module."""
+    from sim_backends.harness.up_session import UpSession
+
+    folder = tmp_path_factory.mktemp("hmi-up")
+    up = UpSession(folder / "state", "--speed", SIM_SPEED, cwd=REPO, log=folder / "sim-up.stderr")
+    try:
+        panel = Panel(Path(up.up["socket"]), folder / "hmi.log")
+    except BaseException:
+        up.close()
+        raise
+    yield up, panel
+    panel.close()
+    up.close()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    sync_api = pytest.importorskip("playwright.sync_api", reason="playwright (the test extra) is not installed")
+    if not CHROMIUM.exists():
+        pytest.skip("no /usr/bin/chromium (apt-get install chromium)")
+    with sync_api.sync_playwright() as pw:
+        chromium = pw.chromium.launch(executable_path=str(CHROMIUM), headless=True,
+                                      args=["--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage"])
+        yield chromium
+        chromium.close()
+
+
+@pytest.fixture
+def shots(tmp_path) -> Path:
+    folder = Path(os.environ.get("CELLCTL_HMI_SCREENSHOTS") or tmp_path)
+    folder = folder if folder.is_absolute() else REPO / folder
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
+
+
+def open_page(browser, panel: Panel, user: str | None = None, path: str = "/"):
+    """A new browser context on the panel's ``path``, logged in as ``user`` (on that page's login form)."""
+    from playwright.sync_api import expect
+
+    context = browser.new_context(viewport={"width": 1280, "height": 800})
+    page = context.new_page()
+    page.set_default_timeout(TIMEOUT_MS)
+    page.goto(panel.url + path)
+    if user is not None:
+        page.fill("#login-user", user)
+        page.fill("#login-password", USERS[user][1])
+        page.click("#login-button")
+        expect(page.locator("#user")).to_have_text(f"{user} ({level_of(user)})")
+    return context, page
+
+
+def sim_status(up) -> dict:
+    """``cellctl status --json`` of the simulated cell."""
+    return json.loads(up.ok("status", "--json"))

@@ -1,77 +1,17 @@
-"""The panel in a real browser (Debian's headless chromium, driven by Playwright) against
-``cellctl sim up``: what a person sees.  Nothing downloads a browser build: Playwright
-is pointed at /usr/bin/chromium (.ci/run installs it).
-
-``CELLCTL_HMI_SCREENSHOTS=docs/img`` writes the screenshots of docs/hmi.md there
-(otherwise into the test's temporary folder)."""
+"""The panel's overview in a real browser (Debian's headless chromium, driven by
+Playwright) against ``cellctl sim up``: what a person sees.  The fixtures (``cell``,
+``browser``, ``shots``) are in conftest.py."""
 
 from __future__ import annotations
 
-import json
-import os
-import shutil
-from pathlib import Path
-
 import pytest
 
-from sim_backends.harness.up_session import UpSession
-from tests.cellctl.hmi.conftest import REPO, USERS, Panel
+from tests.cellctl.hmi.conftest import CHROMIUM, open_page
+from tests.cellctl.hmi.conftest import sim_status as status
 
-CHROMIUM = Path("/usr/bin/chromium")
 playwright = pytest.importorskip("playwright.sync_api", reason="playwright (the test extra) is not installed")
 pytestmark = [pytest.mark.skipif(not CHROMIUM.exists(), reason="no /usr/bin/chromium (apt-get install chromium)"),
               pytest.mark.slow]
-#: The plant's clock: nothing here waits for motion, only for the daemon's state changes.
-SPEED = "5"
-TIMEOUT_MS = 30_000
-
-
-@pytest.fixture(scope="module")
-def cell(tmp_path_factory, panel_users):
-    folder = tmp_path_factory.mktemp("hmi-up")
-    up = UpSession(folder / "state", "--speed", SPEED, cwd=REPO, log=folder / "sim-up.stderr")
-    try:
-        panel = Panel(Path(up.up["socket"]), folder / "hmi.log")
-    except BaseException:
-        up.close()
-        raise
-    yield up, panel
-    panel.close()
-    up.close()
-
-
-@pytest.fixture(scope="module")
-def browser():
-    with playwright.sync_playwright() as pw:
-        chromium = pw.chromium.launch(executable_path=str(CHROMIUM), headless=True,
-                                      args=["--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage"])
-        yield chromium
-        chromium.close()
-
-
-@pytest.fixture
-def shots(tmp_path) -> Path:
-    folder = Path(os.environ.get("CELLCTL_HMI_SCREENSHOTS") or tmp_path)
-    folder = folder if folder.is_absolute() else REPO / folder
-    folder.mkdir(parents=True, exist_ok=True)
-    return folder
-
-
-def open_page(browser, panel: Panel, user: str | None = None):
-    context = browser.new_context(viewport={"width": 1280, "height": 800})
-    page = context.new_page()
-    page.set_default_timeout(TIMEOUT_MS)
-    page.goto(panel.url + "/")
-    if user is not None:
-        page.fill("#login-user", user)
-        page.fill("#login-password", USERS[user][1])
-        page.click("#login-button")
-        playwright.expect(page.locator("#user")).to_have_text(f"{user} ({'operator' if '-op' in user else 'view'})")
-    return context, page
-
-
-def status(up: UpSession) -> dict:
-    return json.loads(up.ok("status", "--json"))
 
 
 def test_the_overview_shows_the_state_that_status_reports_without_login(cell, browser, shots):
