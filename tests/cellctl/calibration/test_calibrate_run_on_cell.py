@@ -18,9 +18,8 @@ from sim_backends.harness.up_session import UpSession
 REPO = Path(__file__).resolve().parents[3]
 BOARD = {"type": "charuco", "squares_x": 9, "squares_y": 7, "square_mm": 30.0, "marker_mm": 22.0,
          "dictionary": "DICT_5X5_100"}
-# Few poses for the CI budget; the plant at real time (K = 2 let a loaded 2-core machine stall the
-# streamed moves into the drives' following-error window).
-SPEED = 1.0
+# Few poses and the plant at K = 2, for the CI budget (bench/calibration_on_cell.py has the full figures).
+SPEED = 2.0
 POSES = 8
 
 
