@@ -51,11 +51,13 @@ import sys
 import threading
 import time
 from collections import defaultdict
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any, Callable
 
 from cellctl.cell.devices import CellDevices
 from cellctl.cell.manual import Done, DryRunMotion, LinkMotion, ManualMotion
+from cellctl.cell.pictures import Pictures
 from cellctl.cell.settings import BoxAssigner, box_assigner, cycle_settings
 from cellctl.config.cell import CellConfig
 from cellctl.config.taught import load_postures, site_path
@@ -234,7 +236,7 @@ class ObservedVision:
         started = time.perf_counter()
         pose = self._vision.recognize(item_id, left, right)
         event = {"item": item_id, "seconds": time.perf_counter() - started, "fitness": float(pose.fitness),
-                 "found": bool(pose.found)}
+                 "found": bool(pose.found), "pose": pose, "left": left, "right": right}
         for observer in list(self._observers):
             try:
                 observer("recognition", event)
@@ -282,6 +284,8 @@ class CellController:
         self.vision: Any = None
         self.cycle: TimedPickCycle | None = None
         self.boxes: BoxAssigner | None = None
+        #: The items' camera pictures for the panel (cell mode).
+        self.pictures: Pictures | None = None
         self.worker: CycleWorker | None = None
         self.interlocks: InterlockLoop | None = None
         #: The interlocks' safe stop (with devices): what of it is not confirmed.
@@ -308,7 +312,8 @@ class CellController:
         self._opened = False
         self.recovered: list[str] = []
         #: ``observer(kind, event)`` for "item" (item, state, seconds), "recognition"
-        #: (item, seconds, fitness, found) and "error" (error): the daemon's metrics.
+        #: (item, seconds, fitness, found, pose, left, right: the pair) and "error" (error):
+        #: the daemon's metrics, the pictures (:mod:`cellctl.cell.pictures`).
         self.observers: list[Callable[[str, dict[str, Any]], None]] = []
 
     # -- life cycle --------------------------------------------------------------
@@ -376,6 +381,8 @@ class CellController:
                                               worker=cycle_config.recognition == "worker",
                                               timeout_s=cycle_config.recognition_timeout_s).start()
         book = self.book
+        self.pictures = Pictures(vision.cameras, self.ledger)
+        self.observers.append(self.pictures.on_cycle_event)
         self.boxes = box_assigner(cycle_config, taken=self.ledger.boxes_in_use())
         self.cycle = TimedPickCycle(
             ledger=self.ledger, machine=self.machine,
@@ -721,6 +728,25 @@ class CellController:
             self.ledger.resolve(item_id, outcome, note)
         except CellError as err:  # unknown item, or not one that needs attention
             raise SupervisorError(str(err)) from err
+
+    def item_history(self, item_id: str) -> dict[str, Any]:
+        """One item as ``items`` shows it, with its ``events`` (state changes), ``steps`` and
+        ``recognitions`` from the ledger, oldest first."""
+        if self.ledger is None:
+            raise SupervisorError("this cell runs without the item ledger")
+        try:
+            record = self.ledger.item(item_id)
+            return {**record.as_dict(), "events": self.ledger.item_events(item_id),
+                    "steps": [asdict(s) for s in self.ledger.steps(item_id)],
+                    "recognitions": [asdict(r) for r in self.ledger.recognitions(item_id)]}
+        except CellError as err:  # unknown item
+            raise SupervisorError(str(err)) from err
+
+    def picture(self, item_id: str, kind: str) -> dict[str, Any]:
+        """What the cameras saw of an item, drawn (:class:`~cellctl.cell.pictures.Pictures`)."""
+        if self.pictures is None:
+            raise SupervisorError("this cell runs without the pick cycle (no camera pictures)")
+        return self.pictures.picture(item_id, kind)
 
     def cycle_status(self) -> dict[str, Any] | None:
         """The pick cycle's figures (cell mode), else None.

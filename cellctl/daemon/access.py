@@ -3,7 +3,8 @@
 Three groups, each including the rights of the ones below it:
 
 ============================  ==========================================================
-``cellctl-view``      (VIEW)     status, items, logs, io (read), wait, **E-stop**, **jog stop**
+``cellctl-view``      (VIEW)     status, items, item, events, picture, logs, io (read), wait,
+                                 **E-stop**, **jog stop**
                                  — stopping is always allowed to anyone who may connect
 ``cellctl-operator``  (OPERATOR) + reset, start, stop, hold, unhold, suspend, unsuspend,
                                  abort, clear, complete, mode production, resolve an item
@@ -70,6 +71,9 @@ HMI_GROUP = "cellctl-hmi"
 COMMAND_LEVEL: dict[str, Level] = {
     "status": Level.VIEW,
     "items": Level.VIEW,
+    "item": Level.VIEW,
+    "events": Level.VIEW,
+    "picture": Level.VIEW,
     "logs": Level.VIEW,
     "io": Level.VIEW,
     "wait": Level.VIEW,

@@ -53,6 +53,8 @@ SUMMARY_EVERY_S = 10.0
 # swallows write errors and does not fsync, and this log must do both).
 ROTATE_BYTES = 10 * 1024 * 1024
 KEEP_FILES = 5
+#: The most bytes :meth:`AuditLog.tail` reads from the end of the file.
+TAIL_BYTES = 512 * 1024
 
 
 class AuditWriteError(CellError):
@@ -195,6 +197,29 @@ class AuditLog:
                 os.replace(older, self.path.with_name(f"{self.path.name}.{number + 1}"))
         os.replace(self.path, self.path.with_name(f"{self.path.name}.1"))
         self._open()
+
+    def tail(self, limit: int) -> list[dict[str, Any]]:
+        """The last ``limit`` entries of the current file (not the rotated ones), oldest first;
+        at most :data:`TAIL_BYTES` are read from its end (a line cut there is left out)."""
+        try:
+            with open(self.path, "rb") as handle:
+                size = handle.seek(0, os.SEEK_END)
+                handle.seek(max(0, size - TAIL_BYTES))
+                data = handle.read(TAIL_BYTES)
+        except OSError:
+            return []
+        lines = data.split(b"\n")
+        if size > TAIL_BYTES:
+            lines = lines[1:]  # the first line may begin before the part read
+        entries = []
+        for line in lines[-(limit + 1):]:
+            try:
+                entry = json.loads(line)
+            except ValueError:
+                continue
+            if isinstance(entry, dict):
+                entries.append(entry)
+        return entries[-limit:] if limit > 0 else []
 
     def close(self) -> None:
         try:

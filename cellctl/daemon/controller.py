@@ -130,6 +130,21 @@ class ApiController:
     def logs(self, lines: int = 50) -> list[dict[str, Any]]:
         return self.log_buffer.tail(lines) if self.log_buffer is not None else []
 
+    def item(self, item_id: str) -> dict[str, Any]:
+        """One ledger item (the shape of ``items``) with its ``events`` (state changes),
+        ``steps`` and ``recognitions``, oldest first."""
+        return self.cell.item_history(item_id)
+
+    def transitions(self, limit: int = 100) -> list[dict[str, Any]]:
+        """The ledger's last ``limit`` PackML transitions, oldest first (none without a ledger)."""
+        if self.cell.ledger is None:
+            return []
+        return self.cell.ledger.transitions(limit)
+
+    def picture(self, item_id: str, kind: str) -> dict[str, Any]:
+        """What the cameras saw of an item, drawn (:class:`cellctl.cell.pictures.Pictures`)."""
+        return self.cell.picture(item_id, kind)
+
     def io(self) -> dict[str, Any]:
         return self.cell.read_io()
 

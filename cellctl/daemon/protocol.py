@@ -49,6 +49,8 @@ NAME_PATTERN = r"^[A-Za-z][A-Za-z0-9_.-]{0,63}$"
 # Ledger item ids ("item-<16 hex>", cellctl.ledger.Ledger): the ledger allows 128 characters.
 ITEM_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.:-]{0,127}$"
 MAX_NOTE_CHARS = 500
+#: The most state changes and commands one ``events`` request returns (each list).
+MAX_EVENTS = 500
 # A user name of the cell PC (useradd's default NAME_REGEX, with the trailing $ of machine accounts).
 USER_PATTERN = r"^[a-z_][a-z0-9_-]{0,31}\$?$"
 
@@ -80,6 +82,31 @@ class StatusRequest(_Request):
 class ItemsRequest(_Request):
     cmd: Literal["items"]
     limit: int = Field(100, ge=1, le=10_000)
+
+
+class ItemRequest(_Request):
+    """One ledger item with its history: state changes, steps and recognitions."""
+
+    cmd: Literal["item"]
+    item: Annotated[str, Field(pattern=ITEM_PATTERN)]
+
+
+class EventsRequest(_Request):
+    """The machine's last state changes (the ledger's transitions) and the last commands
+    the audit log recorded, with who sent them."""
+
+    cmd: Literal["events"]
+    limit: int = Field(100, ge=1, le=MAX_EVENTS)
+
+
+class PictureRequest(_Request):
+    """What the cameras saw of an item, drawn for people (cellctl.cell.pictures): ``entry``,
+    the model photo with S_in and S_out; ``overlay``, the hand pair with the found model
+    (the picture of ``cellctl recognize --overlay``)."""
+
+    cmd: Literal["picture"]
+    item: Annotated[str, Field(pattern=ITEM_PATTERN)]
+    kind: Literal["entry", "overlay"]
 
 
 class LogsRequest(_Request):
@@ -229,6 +256,9 @@ Request = Annotated[
     Union[
         StatusRequest,
         ItemsRequest,
+        ItemRequest,
+        EventsRequest,
+        PictureRequest,
         LogsRequest,
         EstopRequest,
         IoRequest,

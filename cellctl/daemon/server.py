@@ -32,7 +32,7 @@ the reason; the connection and the daemon go on.
 
 Audit: every refused request (rate-limited per user, :mod:`cellctl.daemon.audit`),
 and every request that changes or may change the machine (all but status,
-items, logs, io and wait), is recorded with its caller -- the latter twice:
+items, item, events, picture, logs, io and wait), is recorded with its caller -- the latter twice:
 ``requested`` *before* it is executed and ``accepted`` (with its serial) or
 ``refused`` after.  A request ``on_behalf_of`` a user (from the operator panel's
 group only, :data:`~cellctl.daemon.access.HMI_GROUP`) is checked and recorded as
@@ -79,7 +79,7 @@ from cellctl.logs import get_logger
 
 log = get_logger("daemon.server")
 
-READ_ONLY = frozenset({"status", "items", "logs", "io", "wait"})
+READ_ONLY = frozenset({"status", "items", "item", "events", "picture", "logs", "io", "wait"})
 #: Stopping: never refused for lack of resources or of a record.
 STOP_COMMANDS = frozenset({"estop", "stop", "abort", "jog_stop"})
 STOP_SOCKET_COMMANDS = STOP_COMMANDS | {"wait"}
@@ -417,6 +417,13 @@ class ControlServer:
             return {"items": c.items(request.limit)}
         if cmd == "logs":
             return {"logs": c.logs(request.lines)}
+        if cmd == "item":
+            return {"item": c.item(request.item)}
+        if cmd == "picture":
+            return {"picture": c.picture(request.item, request.kind)}
+        if cmd == "events":  # who acted: the audit log's records of the commands, beside the state changes
+            return {"transitions": c.transitions(request.limit),
+                    "actions": commands_recorded(self.audit.tail(request.limit * 3), request.limit)}
         if cmd == "io":
             return {"io": c.io()}
         if cmd == "wait":
@@ -469,6 +476,35 @@ class ControlServer:
         if self.metrics is not None:
             self.metrics.request(command.get("cmd", "?") if isinstance(command, dict) else "?", code)
         return reply_error(code, reason, **({"serial": serial} if serial else {}))
+
+
+def commands_recorded(entries: list[dict[str, Any]], limit: int) -> list[dict[str, Any]]:
+    """The last ``limit`` commands of the audit log's ``entries`` (accepted and refused; the
+    ``requested`` records, summaries and unparseable lines left out), in the words an events
+    list shows: time, user, cmd, outcome, serial, reason.
+
+    >>> commands_recorded([{"time": "t1", "user": "ann via hmi", "command": {"cmd": "start"}, "outcome": "requested"},
+    ...                    {"time": "t2", "user": "ann via hmi", "command": {"cmd": "start"}, "outcome": "accepted",
+    ...                     "serial": 3, "uid": 1000, "pid": 7},
+    ...                    {"time": "t3", "user": "bob", "command": {"raw": "{x"}, "outcome": "refused"}], 10)
+    [{'time': 't2', 'user': 'ann via hmi', 'cmd': 'start', 'outcome': 'accepted', 'serial': 3}]
+    """
+    actions = []
+    for entry in entries:
+        command = entry.get("command")
+        if entry.get("outcome") not in ("accepted", "refused") or not isinstance(command, dict) \
+                or not isinstance(command.get("cmd"), str):
+            continue
+        action = {"time": entry.get("time"), "user": entry.get("user"), "cmd": command["cmd"],
+                  "outcome": entry["outcome"]}
+        for key in ("serial", "code", "reason"):
+            if entry.get(key) is not None:
+                action[key] = entry[key]
+        for key in ("mode", "item", "outcome", "joint", "name"):  # what the command was about
+            if isinstance(command.get(key), (str, bool)):
+                action.setdefault("args", {})[key] = command[key]
+        actions.append(action)
+    return actions[-limit:]
 
 
 def _unrecorded(problem: str) -> str:

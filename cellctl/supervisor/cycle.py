@@ -128,6 +128,9 @@ class Pose:
     fitness: float
     found: bool
     elapsed_ms: float | None = None
+    #: The model's scale the recognizer fitted (its thickness estimate), for drawing the found
+    #: model as it was matched (cellctl.vision.draw.overlay).
+    scale: float = 1.0
 
 
 class Vision(Protocol):

@@ -123,7 +123,7 @@ class PhotoModelVision:
         else:
             result = self._recognizer(item_id).recognize(_image(left), _image(right), seed=self.seed)
         return Pose(result.x_mm, result.y_mm, result.z_mm, result.theta_deg, result.fitness,
-                    bool(result.found), result.elapsed_ms)
+                    bool(result.found), result.elapsed_ms, scale=float(result.scale))
 
     def _recognizer(self, item_id: str) -> Recognizer:
         recognizer = self._recognizers.get(item_id)

@@ -37,6 +37,21 @@ def overlay(scorer: StereoScorer, left: np.ndarray, right: np.ndarray, pose, sca
     return out
 
 
+def model_photo(photo: np.ndarray, model) -> np.ndarray:
+    """The entry camera's photo with the photo model drawn on it: S_in (dots), S_out
+    (small magenta dots) and Σ_M's origin (a cross), in the colours of :func:`overlay`."""
+    canvas = photo.copy()
+    for dots, colour, radius in ((model.inner, (0, 255, 255), 1), (model.outer, (255, 0, 255), 0)):
+        for u, v in np.round(dots.uv).astype(np.int32):
+            cv2.circle(canvas, (int(u), int(v)), radius, colour, -1)
+    origin = (int(round(model.origin_px[0])), int(round(model.origin_px[1])))
+    cv2.drawMarker(canvas, origin, (0, 255, 0), cv2.MARKER_CROSS, 24, 2)
+    text = f"S_in {len(model.inner)} dots  S_out {len(model.outer)} dots  origin ({origin[0]}, {origin[1]}) px"
+    cv2.rectangle(canvas, (0, 0), (canvas.shape[1], 32), (0, 0, 0), -1)
+    cv2.putText(canvas, text, (10, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 1, cv2.LINE_AA)
+    return canvas
+
+
 def fitness_maps(scorer: StereoScorer, features: tuple[ImageFeatures, ImageFeatures], pose, *,
                  span_mm: float = 40.0, steps: int = 81) -> dict:
     """Eq. 5 on an x–y grid around ``pose`` (z, θ fixed) and over θ ∈ (−180, 180] (x, y, z fixed)."""

@@ -15,9 +15,9 @@ from cellctl.daemon.protocol import MAX_REQUEST_BYTES
 
 REFUSAL_CODES = {"invalid", "too_large", "denied", "refused", "error"}
 COMMANDS = ["status", "items", "logs", "estop", "io", "wait", "start", "stop", "mode", "home",
-            "jog_joint", "jog_cart", "force_output", "reset", "abort", "clear"]
+            "jog_joint", "jog_cart", "force_output", "reset", "abort", "clear", "item", "events", "picture"]
 FIELDS = ["limit", "lines", "serial", "timeout_s", "mode", "joint", "step_deg", "speed_deg_s",
-          "axis", "step", "frame", "name", "on"]
+          "axis", "step", "frame", "name", "on", "item", "kind"]
 
 json_values = st.recursive(
     st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=20),

@@ -31,6 +31,8 @@ def test_each_valid_request_parses_to_its_command():
         {"cmd": "jog_cart", "axis": "rz", "step": -10, "frame": "hand"},
         {"cmd": "force_output", "name": "valve_1", "on": True},
         {"cmd": "exchange_boxes", "note": "set 4 shipped to the post office"},
+        {"cmd": "item", "item": "item-0123abcd"}, {"cmd": "events", "limit": 20},
+        {"cmd": "picture", "item": "item-0123abcd", "kind": "overlay"},
     ]
     for sample in samples:
         request = parse_request(json.dumps(sample))
@@ -46,6 +48,9 @@ def test_refusals_name_the_problem():
         b'{"cmd": "status", "extra": 1}': "status.extra: Extra inputs are not permitted",
         b'{"cmd": "teleport"}': "unknown cmd 'teleport'",
         b'{"mode": "manual"}': "missing cmd",
+        b'{"cmd": "picture", "item": "item-1", "kind": "raw"}': "picture.kind: Input should be 'entry' or 'overlay'",
+        b'{"cmd": "events", "limit": 100000}': "events.limit: Input should be less than or equal to 500",
+        b'{"cmd": "item", "item": "../ledger"}': "item.item: String should match pattern",
     }
     for line, text in cases.items():
         try:
