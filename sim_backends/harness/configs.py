@@ -19,6 +19,10 @@ RELAXED_TIMEOUTS = {
 }
 
 
+#: The spawned streamer's SCHED_FIFO priority: CPUSchedulingPriority of systemd/cellctl-streamer.service.
+STREAMER_PRIORITY = 80
+
+
 def streamer_socket(folder: Path) -> Path:
     """The servo streamer's socket for a run in ``folder``: under the system's temporary
     folder, since an AF_UNIX path has at most 107 bytes and run folders can be longer."""
@@ -65,8 +69,11 @@ def run_config(options: Any, folder: Path) -> Path:
     if getattr(options, "servo_streamer", True):
         servo = dict(data.get("servo") or {})
         servo["backend"] = "streamer"
+        # SCHED_FIFO as systemd/cellctl-streamer.service grants it on the cell PC, where this
+        # process may (root, or RLIMIT_RTPRIO); elsewhere the streamer stays SCHED_OTHER and says so.
         servo["streamer"] = {**(servo.get("streamer") or {}), "spawn": True,
-                             "socket": str(streamer_socket(folder))}
+                             "socket": str(streamer_socket(folder)),
+                             "realtime_priority": STREAMER_PRIORITY}
         data["servo"] = servo
     cycle = dict(data.get("cycle") or {})
     cycle["ledger"] = str(folder / "ledger.sqlite3")

@@ -17,7 +17,7 @@ import yaml
 from cellctl.config.loader import load_yaml
 from tests.cellctl.daemon.conftest import SimCell, cli_json as _json, start_production, wait_for as _wait
 
-PLANT_SPEED = 1.0  # as test_daemon_cell: a loaded CI host starves a faster servo stream (0x8611)
+PLANT_SPEED = 2.0
 
 
 

@@ -18,7 +18,7 @@ import pytest
 
 from tests.cellctl.daemon.conftest import SimCell, cli_json as _json, start_production, wait_for as _wait
 
-PLANT_SPEED = 1.0
+PLANT_SPEED = 2.0
 
 
 
