@@ -13,6 +13,7 @@ path                        method   what
 ``/api/logout``             POST     ends the session (CSRF)
 ``/api/command``            POST     ``{"cmd": "start"}`` → the daemon, on behalf of the
                                      user (session + ``X-CSRF-Token``)
+``/item``, ``/items``, …    both     the item, items and events pages (:mod:`cellctl.hmi.pages`)
 ==========================  =======  =====================================================
 
 Every POST must come from the panel's own origin (``Origin`` header, when the
@@ -188,6 +189,8 @@ def create_app(socket: str | Path, authenticator: Authenticator, *, sessions: Se
             return JSONResponse({"ok": True, "serial": reply.get("serial")})
         return JSONResponse(reply, status_code=HTTP_FOR_CODE.get(str(reply.get("code")), 500))
 
+    from cellctl.hmi.pages import page_routes  # it imports this module's helpers too
+
     routes = [
         Route("/", index),
         Route("/events", events),
@@ -196,6 +199,7 @@ def create_app(socket: str | Path, authenticator: Authenticator, *, sessions: Se
         Route("/api/login", api_login, methods=["POST"]),
         Route("/api/logout", api_logout, methods=["POST"]),
         Route("/api/command", api_command, methods=["POST"]),
+        *page_routes(socket, hub, sessions, actions, COOKIE),
         Mount("/static", app=StaticFiles(directory=str(STATIC)), name="static"),
     ]
     app = Starlette(routes=routes, lifespan=lifespan)

@@ -116,6 +116,11 @@ class Hub:
         self._subscribers.discard(queue)
 
     @property
+    def items(self) -> list[dict[str, Any]] | None:
+        """The ledger's items of the last round that asked for them (None: not asked yet)."""
+        return self._items
+
+    @property
     def subscribers(self) -> int:
         return len(self._subscribers)
 
