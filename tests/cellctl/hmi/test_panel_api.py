@@ -71,9 +71,10 @@ def test_the_overview_needs_no_login_and_shows_the_daemons_state(cell):
     assert set(overview["counters"]) >= {"placed", "rejected", "flagged", "per_hour"}
     with urllib.request.urlopen(panel.url + "/") as page:
         html = page.read().decode()
-    # Every asset from the panel itself: no CDN.
-    assert re.findall(r'(?:src|href)="([^"]+)"', html) and \
-        all(link.startswith("/static/") for link in re.findall(r'(?:src|href)="([^"]+)"', html))
+    # Every asset from the panel itself (no CDN), every link to the panel's own pages.
+    links = re.findall(r'(?:src|href)="([^"]+)"', html)
+    assert links and all(link.startswith("/") and not link.startswith("//") for link in links), links
+    assert {"/static/hmi.css", "/static/hmi.js"} <= set(links)
 
 
 def test_a_wrong_password_is_refused_and_audited(cell):
