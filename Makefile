@@ -23,9 +23,11 @@ demo: $(STAMP)
 	$(BIN)/cellctl demo --items 4
 	$(BIN)/cellctl sim run --items 13 --wrong-items 13
 
+# The suite as two pytest sessions side by side (tests/run_suite.py: the simulated-cell
+# tests one at a time in one, every other test in the other).
 test: $(STAMP)
 	$(BIN)/lint-imports
-	$(BIN)/python -m pytest
+	$(BIN)/python tests/run_suite.py
 
 bench: $(STAMP)
 	$(BIN)/python bench/recognition_speed.py

@@ -1,0 +1,86 @@
+"""``make test``: the whole suite as two pytest sessions side by side, one per core.
+
+* **cell**: every test that runs the whole simulated cell in real time (``cellctl
+  sim serve``/``sim up``, the daemon, the servo streamer, the panel in a browser),
+  and every test that creates or removes the system's users and groups: one test
+  at a time, as they were written for.
+* **rest**: every other test and the doctests.
+
+pytest-xdist's schedulers would spread those modules over its workers, so two
+cell tests could run at once and one could remove the groups another relies on:
+two fixed sessions instead, each a plain pytest run with its own temporary folder.
+Arguments go to both sessions (as does ``PYTEST_ADDOPTS``); each line of output
+carries its session's name.  Exit code: the cell session's when it failed, else the
+other's (pytest's codes: 0 passed, 1 failures, 2 interrupted, ...).
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+#: The cell session's paths; the rest session ignores them.
+CELL = ("tests/sim_backends", "tests/cellctl/daemon", "tests/cellctl/hmi", "tests/cellctl/plant",
+        "tests/cellctl/calibration/test_calibrate_run_on_cell.py")
+
+
+def commands(args: list[str]) -> dict[str, list[str]]:
+    """The two pytest command lines.
+
+    >>> sorted(commands(["-x"]))
+    ['cell', 'rest']
+    >>> commands([])["rest"][3:5]
+    ['--ignore=tests/sim_backends', '--ignore=tests/cellctl/daemon']
+    """
+    pytest = [sys.executable, "-m", "pytest"]
+    return {"cell": [*pytest, *CELL, *args], "rest": [*pytest, *(f"--ignore={p}" for p in CELL), *args]}
+
+
+def _relay(name: str, stream, lock: threading.Lock, tail: list[str]) -> None:
+    for line in iter(stream.readline, ""):
+        with lock:
+            sys.stdout.write(f"[{name}] {line}")
+            sys.stdout.flush()
+        tail.append(line.rstrip("\n"))
+        del tail[:-3]
+
+
+def main(args: list[str]) -> int:
+    began = time.monotonic()
+    lock = threading.Lock()
+    runs: dict[str, tuple[subprocess.Popen, threading.Thread, list[str]]] = {}
+    try:
+        for name, command in commands(args).items():
+            process = subprocess.Popen(command, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                       text=True, bufsize=1)
+            tail: list[str] = []
+            relay = threading.Thread(target=_relay, args=(name, process.stdout, lock, tail), daemon=True)
+            relay.start()
+            runs[name] = (process, relay, tail)
+        codes = {}
+        for name, (process, relay, _) in runs.items():
+            codes[name] = process.wait()
+            relay.join()
+    except KeyboardInterrupt:
+        codes = {"cell": 2}
+    finally:
+        for process, _, _ in runs.values():
+            if process.poll() is None:
+                process.terminate()
+                try:
+                    process.wait(30)
+                except subprocess.TimeoutExpired:
+                    process.kill()
+                    process.wait()
+    print(f"\nthe suite in two sessions, {time.monotonic() - began:.0f} s in all:")
+    for name, (_, _, tail) in runs.items():
+        print(f"  {name}: exit {codes.get(name, '?')}: {tail[-1] if tail else ''}")
+    return next((code for code in (codes.get("cell", 0), codes.get("rest", 0)) if code), 0)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
