@@ -101,6 +101,9 @@ class SimSection(BaseModel):
     # true_cameras: a cameras.yaml to render with instead (camera_error then must be none).
     camera_error: str | int = "none"
     true_cameras: str | None = None
+    # SCHED_FIFO priority of the simulated drives' and plant's threads (0: the default
+    # scheduler); they stand for hardware (sim_backends/realtime.py).
+    hardware_priority: int = Field(default=0, ge=0, le=99)
     # The arm's joints at start-up (degrees, S1..W2).  Default: the hand at the
     # nominal observation pose over the pick station (flange at (-700, 0, 615)
     # pointing down: `cellctl kin ik --xyz=-700,0,615 --rpy 180,0,0`), so the

@@ -45,6 +45,7 @@ from drivers.camera.config import CamerasSection
 from sim_backends.clock import SimClock
 from sim_backends.config import FaultSpec, SimSection, load_faults
 from sim_backends.plant import Plant
+from sim_backends.realtime import prepare_process
 
 log = get_logger("sim.serve")
 
@@ -121,7 +122,7 @@ def load_cell_config(path: str | Path) -> dict[str, Any]:
 
 
 def _build_plant(sim: SimSection, speed: float, seed: int, servo_config: Any = None, arm_config: Any = None) -> Plant:
-    plant = Plant(SimClock(speed=speed))
+    plant = Plant(SimClock(speed=speed), hardware_priority=sim.hardware_priority)
     for name, target in COMPONENTS.items():
         if not _exists(target):
             continue  # TODO(lead): pneumatics is still being written
@@ -262,6 +263,7 @@ def serve(
             previous[signum] = signal.signal(signum, lambda *_: stop.set())
     try:
         with start_cell(config_path, speed=speed, faults=faults) as cell:
+            prepare_process(cell.plant.hardware_priority)
             line = {
                 **cell.urls,
                 "faults_url": cell.urls["cameras"] + "/faults" if "cameras" in cell.urls else None,

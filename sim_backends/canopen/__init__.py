@@ -23,6 +23,7 @@ import time
 from drivers.servo.config import ServoConfig
 from sim_backends.canopen.drives import DriveSet
 from sim_backends.canopen.ports import SlcanPtyPort, VirtualPort
+from sim_backends.realtime import enter_hardware_thread
 
 TICK_REAL_S = 0.001
 
@@ -47,6 +48,7 @@ class SimService:
         self._thread.start()
 
     def _run(self) -> None:
+        enter_hardware_thread(getattr(self.plant, "hardware_priority", 0))
         port, drives = self.port, self.drives
         next_tick = 0.0
         while not self._stop.is_set():

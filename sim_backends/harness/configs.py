@@ -75,6 +75,8 @@ def run_config(options: Any, folder: Path) -> Path:
                              "socket": str(streamer_socket(folder)),
                              "realtime_priority": STREAMER_PRIORITY}
         data["servo"] = servo
+    # The simulated drives and plant stand for hardware: real-time threads where this process may.
+    data["sim"] = {**(data.get("sim") or {}), "hardware_priority": STREAMER_PRIORITY}
     cycle = dict(data.get("cycle") or {})
     cycle["ledger"] = str(folder / "ledger.sqlite3")
     cycle["photo_dir"] = str(folder / "photos")

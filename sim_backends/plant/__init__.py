@@ -18,6 +18,7 @@ from typing import Protocol
 
 from sim_backends.clock import SimClock
 from sim_backends.faults import Faults
+from sim_backends.realtime import enter_hardware_thread
 
 
 class Component(Protocol):
@@ -63,8 +64,10 @@ class Plant:
     # 250 mm/s), coarse enough that Python keeps up at several times real time.
     STEP_PLANT_S = 0.002
 
-    def __init__(self, clock: SimClock | None = None) -> None:
+    def __init__(self, clock: SimClock | None = None, *, hardware_priority: int = 0) -> None:
         self.clock = clock or SimClock()
+        #: SCHED_FIFO priority of the plant's thread and the simulated drives' (sim_backends/realtime.py).
+        self.hardware_priority = hardware_priority
         self.lock = threading.RLock()
         self.safety = SafetyInputs()
         self.safety_counters = SafetyCounters()
@@ -123,6 +126,7 @@ class Plant:
             self._thread = None
 
     def _run(self) -> None:
+        enter_hardware_thread(self.hardware_priority)
         while not self._stop.is_set():
             self.advance_to(self.clock.now())
             self._stop.wait(0.001)

@@ -22,3 +22,4 @@ def test_the_spawned_streamer_asks_for_the_priority_its_unit_grants(tmp_path):
     assert data["servo"]["backend"] == "streamer"
     assert (streamer["spawn"], streamer["realtime_priority"]) == (True, STREAMER_PRIORITY)
     assert streamer["socket"] == str(streamer_socket(tmp_path))
+    assert data["sim"]["hardware_priority"] == STREAMER_PRIORITY  # the simulated drives and plant beside it
