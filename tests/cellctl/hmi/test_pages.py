@@ -11,14 +11,14 @@ from __future__ import annotations
 import csv
 import io
 import json
-import re
 import time
 import urllib.request
 from pathlib import Path
 
 import pytest
 
-from tests.cellctl.hmi.conftest import TIMEOUT_MS, USERS, Browserless, open_page, sim_status
+from cellctl.daemon.client import ControlClient
+from tests.cellctl.hmi.conftest import TIMEOUT_MS, USERS, Browserless, open_page
 
 pytestmark = pytest.mark.slow
 OPERATOR = "ctltest-hmi-op"
@@ -26,14 +26,31 @@ OPERATOR = "ctltest-hmi-op"
 ITEM_S = 240.0
 
 
+def ask(up, request: dict) -> dict:
+    """The daemon's answer on its control socket (what ``cellctl`` asks; no process per call)."""
+    with ControlClient(up.up["socket"]) as client:
+        return client.call(request)
+
+
 def ledger_items(up) -> list[dict]:
-    """``cellctl items --json`` (JSON lines): the daemon's ledger."""
-    return [json.loads(line) for line in up.ok("items", "--json", "--limit", "1000").splitlines() if line.strip()]
+    """The daemon's ledger: its ``items`` request, as ``cellctl items --json`` lists it."""
+    return ask(up, {"cmd": "items", "limit": 1000})["items"]
+
+
+def status(up) -> dict:
+    return ask(up, {"cmd": "status"})["status"]
+
+
+def plant(up, path: str, body: dict | None = None):
+    """The plant's frame server: ``GET /truth``, or a POST (``/safety``)."""
+    request = urllib.request.Request(up.up["cameras"] + path, data=None if body is None else json.dumps(body).encode(),
+                                     headers={"Content-Type": "application/json"})
+    with urllib.request.urlopen(request, timeout=15) as reply:
+        return json.loads(reply.read())
 
 
 def plant_items(up) -> list[dict]:
-    with urllib.request.urlopen(up.up["cameras"] + "/truth", timeout=15) as reply:
-        return json.loads(reply.read())["items"]
+    return plant(up, "/truth")["items"]
 
 
 def wait_for(what: str, check, timeout_s: float, every_s: float = 0.5):
@@ -45,6 +62,14 @@ def wait_for(what: str, check, timeout_s: float, every_s: float = 0.5):
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
         time.sleep(every_s)
+
+
+def still_running(up) -> None:
+    """Fail at once, with the daemon's reasons, when the cell stopped by itself meanwhile."""
+    now = status(up)
+    if now["state"] not in ("Execute", "Starting"):
+        raise AssertionError(f"the cell is {now['state']}: {now.get('acting_error') or ''} "
+                             f"{(now.get('cycle') or {}).get('last_error') or ''} {now.get('attention')}")
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -64,7 +89,7 @@ def started(cell, browser):
     up, panel = cell
     context, page = open_page(browser, panel, OPERATOR)
     state = page.locator("#state")
-    if sim_status(up)["state"] != "Idle":
+    if status(up)["state"] != "Idle":
         page.click("#commands button[data-cmd=reset]")
     expect(state).to_have_text("Idle")
     page.click("#commands button[data-cmd=start]")
@@ -120,12 +145,16 @@ def test_the_current_item_page_shows_the_overlay_of_the_item_being_picked(cell, 
     context, page = open_page(browser, panel, path="/item")
     try:
         overlay = page.locator("#overlay-img")
-        expect(overlay).to_have_attribute("data-item", re.compile(r"\S"), timeout=ITEM_S * 1000)  # a picture came
+        def picture_shown():
+            still_running(up)
+            return overlay.get_attribute("data-item")
+
+        wait_for("the hand pair's picture", picture_shown, ITEM_S)
         expect(overlay).to_be_visible()
         shown = page.locator("#item-id").inner_text()
         assert overlay.get_attribute("data-item") == shown
         # The daemon works on that very item now (or has just finished it: nothing newer).
-        working_on = (sim_status(up).get("cycle") or {}).get("item")
+        working_on = (status(up).get("cycle") or {}).get("item")
         assert working_on in (shown, None), (working_on, shown)
         assert page.locator("#entry-img").get_attribute("data-item") == shown
         # Once it is in its box: the page shows its last recognition, the one the ledger holds.
@@ -161,16 +190,17 @@ def test_the_items_page_lists_the_ledger_and_downloads_its_packing_list(cell, br
     context, page = open_page(browser, panel, path="/items")
     try:
         rows = page.locator("#items-table tbody tr")
-        expect(rows).to_have_count(len(ledger_items(up)))
-        assert sorted(rows.evaluate_all("rows => rows.map(r => r.dataset.item)")) == \
-            sorted(r["item_id"] for r in ledger_items(up))
+        ledger = ledger_items(up)
+        expect(rows).to_have_count(len(ledger))
+        shown = rows.evaluate_all("rows => rows.map(r => r.dataset.item)")
+        assert sorted(shown) == sorted(r["item_id"] for r in ledger)
         # The packing list as a person downloads it, against the daemon's ledger.
-        box_set = sim_status(up)["cycle"]["boxes"]["box_set"]
+        box_set = status(up)["cycle"]["boxes"]["box_set"]
         expect(page.locator("#box-set")).to_have_text(str(box_set))
         with page.expect_download() as download:
             page.click("#packing-csv")
         listed = list(csv.DictReader(io.StringIO(download.value.path().read_text())))
-        expected = sorted((r["box"], r["item_id"]) for r in ledger_items(up)
+        expected = sorted((r["box"], r["item_id"]) for r in ledger
                           if r["state"] == "placed" and r["box_set"] == box_set)
         assert [(r["box"], r["item_id"]) for r in listed] == expected and expected, (listed, expected)
         assert {r["confirmed"] for r in listed} == {"yes"} and {r["box_set"] for r in listed} == {str(box_set)}
@@ -207,3 +237,47 @@ def test_the_items_page_lists_the_ledger_and_downloads_its_packing_list(cell, br
     code, reply = viewer.call("POST", "/api/resolve", body, headers={"X-CSRF-Token": view_csrf})
     assert code == 403 and "needs group cellctl-operator" in reply["error"], reply
     assert next(r for r in ledger_items(up) if r["item_id"] == item)["state"] == "placed"
+
+
+def test_an_item_flagged_by_an_estop_is_resolved_on_the_items_page(cell, browser, fed, shots):
+    """E-stop while the cell picks an item: the item needs attention (its whereabouts are not
+    known); the operator resolves it on the items page, and the events page has both."""
+    from playwright.sync_api import expect
+
+    up, panel = cell
+    wait_for("the first item finished", lambda: any(r["state"] == "placed" for r in ledger_items(up)), ITEM_S)
+    up.ok("sim", "feed", "--state-dir", str(up.state_dir), "--items", "1", timeout_s=120)
+    def picking():
+        still_running(up)
+        return (status(up).get("cycle") or {}).get("step") in ("pick", "place")
+
+    wait_for("the pick step", picking, ITEM_S, 0.05)
+    plant(up, "/safety", {"estop_healthy": False})
+    flagged = wait_for("the item flagged", lambda: [r for r in ledger_items(up) if r["state"] == "needs_attention"], 30)
+    item = flagged[0]["item_id"]
+    context, page = open_page(browser, panel, OPERATOR, path="/items")
+    try:
+        page.check("#filter-flagged")
+        rows = page.locator("#items-table tbody tr")
+        expect(rows).to_have_count(1)
+        rows.first.click()
+        expect(page.locator("#history-attention")).to_contain_text(flagged[0]["attention"]["reason"])
+        page.select_option("#resolve-outcome", "rejected")
+        page.fill("#resolve-note", "taken out of the pads by hand")
+        page.click("#resolve-button")
+        expect(page.locator("#resolve-result")).to_contain_text("resolved (serial")
+        record = next(r for r in ledger_items(up) if r["item_id"] == item)
+        assert record["state"] == "rejected" and record["reject_reason"] == "operator: taken out of the pads by hand"
+        expect(rows).to_have_count(0)  # flagged only: none left
+        # The events page: the E-stop as the cell's alarm, the resolve as the operator's command.
+        page.goto(panel.url + "/event-log")
+        events = page.locator("#events-table tbody tr")
+        expect(events.filter(has_text=f"resolve_item {item} rejected accepted").first).to_contain_text(
+            f"{OPERATOR} via hmi")
+        # The interlocks or the cycle (whichever met the open chain first) aborted the cell.
+        alarm = page.locator("#events-table tbody tr[data-kind=alarm]").filter(has_text="→ Aborting").first
+        expect(alarm).to_contain_text("the cell (")
+        # Resolved: the item is no longer among the alarms (those list the items flagged now).
+        assert page.locator("#events-table tbody tr[data-kind=alarm]").filter(has_text=item).count() == 0
+    finally:
+        context.close()
