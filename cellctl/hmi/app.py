@@ -13,6 +13,7 @@ path                        method   what
 ``/api/logout``             POST     ends the session (CSRF)
 ``/api/command``            POST     ``{"cmd": "start"}`` → the daemon, on behalf of the
                                      user (session + ``X-CSRF-Token``)
+``/maint``, ``/api/maint``  both     the maintenance page (:mod:`cellctl.hmi.maintenance`)
 ``/item``, ``/items``, …    both     the item, items and events pages (:mod:`cellctl.hmi.pages`)
 ==========================  =======  =====================================================
 
@@ -189,6 +190,7 @@ def create_app(socket: str | Path, authenticator: Authenticator, *, sessions: Se
             return JSONResponse({"ok": True, "serial": reply.get("serial")})
         return JSONResponse(reply, status_code=HTTP_FOR_CODE.get(str(reply.get("code")), 500))
 
+    from cellctl.hmi.maintenance import maintenance_routes  # it imports this module's helpers
     from cellctl.hmi.pages import page_routes  # it imports this module's helpers too
 
     routes = [
@@ -199,6 +201,7 @@ def create_app(socket: str | Path, authenticator: Authenticator, *, sessions: Se
         Route("/api/login", api_login, methods=["POST"]),
         Route("/api/logout", api_logout, methods=["POST"]),
         Route("/api/command", api_command, methods=["POST"]),
+        *maintenance_routes(socket, hub, sessions),
         *page_routes(socket, hub, sessions, actions, COOKIE),
         Mount("/static", app=StaticFiles(directory=str(STATIC)), name="static"),
     ]

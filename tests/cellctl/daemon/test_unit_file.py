@@ -239,3 +239,57 @@ def test_numba_caches_its_kernels_in_the_units_cache_directory():
     text = UNIT.read_text()
     assert re.search(r"^CacheDirectory=cellctl$", text, re.M)
     assert re.search(r"^Environment=NUMBA_CACHE_DIR=/var/cache/cellctl/\S+$", text, re.M)
+
+
+HMI_UNIT = REPO / "systemd" / "cellctl-hmi.service"
+
+
+def test_the_panel_unit_verifies_and_its_exposure_is_quoted_in_the_hmi_doc(tmp_path):
+    local = tmp_path / "cellctl-hmi.service"
+    local.write_text(HMI_UNIT.read_text().replace("/opt/cellctl/venv/bin/cellctl",
+                                                  str(Path(sys.executable).with_name("cellctl"))))
+    result = subprocess.run([ANALYZE, "verify", str(local)], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0 and "cellctl-hmi.service" not in result.stderr, result.stderr
+    result = subprocess.run([ANALYZE, "security", "--offline=true", str(HMI_UNIT)],
+                            capture_output=True, text=True, timeout=60)
+    match = re.search(r"Overall exposure level for cellctl-hmi\.service: (\d+\.\d)", result.stdout)
+    assert match, result.stdout[-500:] + result.stderr
+    assert float(match.group(1)) <= 1.4  # never looser than the daemon's unit
+    assert f"cellctl-hmi.service: exposure level {match.group(1)}" in (REPO / "docs" / "hmi.md").read_text()
+
+
+# The panel's own parts under the kernel's MemoryDenyWriteExecute (prctl PR_SET_MDWE): the
+# application, and a PAM conversation (python-pam's ctypes callback, a libffi closure).
+HMI_MDWE_SNIPPET = """
+import ctypes, sys
+libc = ctypes.CDLL(None, use_errno=True)
+if libc.prctl(65, 1, 0, 0, 0) != 0:  # PR_SET_MDWE, PR_MDWE_REFUSE_EXEC_GAIN (Linux 6.3+)
+    print("no-mdwe"); sys.exit(0)
+import pam, uvicorn
+from cellctl.hmi.app import create_app
+from cellctl.hmi.auth import PamAuthenticator
+create_app("/nonexistent/control.sock", PamAuthenticator("login"))
+print("refused" if not pam.pam().authenticate("ctltest-no-such-user", "x", service="login") else "accepted")
+"""
+
+
+def test_the_panel_unit_runs_in_the_panels_group_and_keeps_memory_deny_write_execute(tmp_path):
+    from cellctl.daemon.access import HMI_GROUP
+
+    text = HMI_UNIT.read_text()
+    for line in (f"User={HMI_GROUP}", f"Group={HMI_GROUP}", "ProtectSystem=strict", "NoNewPrivileges=yes",
+                 "MemoryDenyWriteExecute=yes", "IPAddressDeny=any", "IPAddressAllow=localhost",
+                 "CapabilityBoundingSet=", "Restart=on-failure"):
+        assert re.search(rf"^{re.escape(line)}$", text, re.M), line
+    assert {"cellctl-view", "shadow"} <= set(re.search(r"^SupplementaryGroups=(.*)$", text, re.M).group(1).split())
+    assert not re.search(r"^PrivateUsers=yes$", text, re.M)  # SO_PEERCRED and the group must be the real ones
+    # The panel on loopback, on the daemon unit's socket.
+    daemon_socket = re.search(r"--socket (\S+)", UNIT.read_text()).group(1)
+    assert re.search(rf"^ExecStart=\S+/cellctl hmi --listen 127\.0\.0\.1:\d+ --socket {re.escape(daemon_socket)}$",
+                     text, re.M)
+    script = tmp_path / "hmi_mdwe.py"
+    script.write_text(HMI_MDWE_SNIPPET)
+    result = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120, cwd=REPO)
+    if result.stdout.startswith("no-mdwe"):
+        pytest.skip("this kernel has no PR_SET_MDWE (Linux 6.3+)")
+    assert result.returncode == 0 and result.stdout.strip() == "refused", result.stdout + result.stderr

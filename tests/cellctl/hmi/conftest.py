@@ -147,12 +147,14 @@ class Browserless:
 
 
 @pytest.fixture(scope="module")
-def cell(tmp_path_factory, panel_users):
-    """``cellctl sim up`` and a panel on its socket, for one test module."""
+def cell(request, tmp_path_factory, panel_users):
+    """``cellctl sim up`` and a panel on its socket, for one test module (at the module's
+    ``SIM_SPEED`` when it has one)."""
     from sim_backends.harness.up_session import UpSession
 
     folder = tmp_path_factory.mktemp("hmi-up")
-    up = UpSession(folder / "state", "--speed", SIM_SPEED, cwd=REPO, log=folder / "sim-up.stderr")
+    speed = str(getattr(request.module, "SIM_SPEED", SIM_SPEED))
+    up = UpSession(folder / "state", "--speed", speed, cwd=REPO, log=folder / "sim-up.stderr")
     try:
         panel = Panel(Path(up.up["socket"]), folder / "hmi.log")
     except BaseException:
@@ -184,18 +186,21 @@ def shots(tmp_path) -> Path:
 
 
 def open_page(browser, panel: Panel, user: str | None = None, path: str = "/"):
-    """A new browser context on the panel's ``path``, logged in as ``user`` (on that page's login form)."""
+    """A new browser context on the panel's page ``path``, logged in as ``user`` first (on the
+    overview's login form)."""
     from playwright.sync_api import expect
 
     context = browser.new_context(viewport={"width": 1280, "height": 800})
     page = context.new_page()
     page.set_default_timeout(TIMEOUT_MS)
-    page.goto(panel.url + path)
+    page.goto(panel.url + "/")
     if user is not None:
         page.fill("#login-user", user)
         page.fill("#login-password", USERS[user][1])
         page.click("#login-button")
         expect(page.locator("#user")).to_have_text(f"{user} ({level_of(user)})")
+    if path != "/":
+        page.goto(panel.url + path)
     return context, page
 
 
