@@ -178,18 +178,25 @@ def test_the_camera_path_stays_inside_the_units_syscall_filter(tmp_path):
 STREAMER_UNIT = REPO / "systemd" / "cellctl-streamer.service"
 
 
-def test_the_streamer_unit_verifies_and_its_exposure_is_quoted_in_the_servo_timing_doc(tmp_path):
-    local = tmp_path / "cellctl-streamer.service"
-    local.write_text(STREAMER_UNIT.read_text().replace("/opt/cellctl/venv/bin/cellctl",
-                                                       str(Path(sys.executable).with_name("cellctl"))))
+def verified_exposure(unit: Path, tmp_path: Path) -> str:
+    """``systemd-analyze verify`` passes for ``unit`` (ExecStart pointed at this checkout's
+    entry point); its offline exposure score, at most the daemon's unit's 1.4."""
+    local = tmp_path / unit.name
+    local.write_text(unit.read_text().replace("/opt/cellctl/venv/bin/cellctl",
+                                              str(Path(sys.executable).with_name("cellctl"))))
     result = subprocess.run([ANALYZE, "verify", str(local)], capture_output=True, text=True, timeout=60)
-    assert result.returncode == 0 and "cellctl-streamer.service" not in result.stderr, result.stderr
-    result = subprocess.run([ANALYZE, "security", "--offline=true", str(STREAMER_UNIT)],
+    assert result.returncode == 0 and unit.name not in result.stderr, result.stderr
+    result = subprocess.run([ANALYZE, "security", "--offline=true", str(unit)],
                             capture_output=True, text=True, timeout=60)
-    match = re.search(r"Overall exposure level for cellctl-streamer\.service: (\d+\.\d)", result.stdout)
+    match = re.search(rf"Overall exposure level for {re.escape(unit.name)}: (\d+\.\d)", result.stdout)
     assert match, result.stdout[-500:] + result.stderr
     assert float(match.group(1)) <= 1.4  # never looser than the daemon's unit
-    assert f"cellctl-streamer.service: exposure level {match.group(1)}" in (REPO / "docs" / "servo-timing.md").read_text()
+    return match.group(1)
+
+
+def test_the_streamer_unit_verifies_and_its_exposure_is_quoted_in_the_servo_timing_doc(tmp_path):
+    score = verified_exposure(STREAMER_UNIT, tmp_path)
+    assert f"cellctl-streamer.service: exposure level {score}" in (REPO / "docs" / "servo-timing.md").read_text()
 
 
 def test_the_streamer_unit_grants_real_time_and_nothing_else_beyond_the_daemons_hardening():
@@ -245,17 +252,8 @@ HMI_UNIT = REPO / "systemd" / "cellctl-hmi.service"
 
 
 def test_the_panel_unit_verifies_and_its_exposure_is_quoted_in_the_hmi_doc(tmp_path):
-    local = tmp_path / "cellctl-hmi.service"
-    local.write_text(HMI_UNIT.read_text().replace("/opt/cellctl/venv/bin/cellctl",
-                                                  str(Path(sys.executable).with_name("cellctl"))))
-    result = subprocess.run([ANALYZE, "verify", str(local)], capture_output=True, text=True, timeout=60)
-    assert result.returncode == 0 and "cellctl-hmi.service" not in result.stderr, result.stderr
-    result = subprocess.run([ANALYZE, "security", "--offline=true", str(HMI_UNIT)],
-                            capture_output=True, text=True, timeout=60)
-    match = re.search(r"Overall exposure level for cellctl-hmi\.service: (\d+\.\d)", result.stdout)
-    assert match, result.stdout[-500:] + result.stderr
-    assert float(match.group(1)) <= 1.4  # never looser than the daemon's unit
-    assert f"cellctl-hmi.service: exposure level {match.group(1)}" in (REPO / "docs" / "hmi.md").read_text()
+    score = verified_exposure(HMI_UNIT, tmp_path)
+    assert f"cellctl-hmi.service: exposure level {score}" in (REPO / "docs" / "hmi.md").read_text()
 
 
 # The panel's own parts under the kernel's MemoryDenyWriteExecute (prctl PR_SET_MDWE): the
