@@ -1,10 +1,12 @@
 """``make test``: the whole suite as two pytest sessions side by side, one per core.
 
-* **cell**: every test that runs the whole simulated cell in real time (``cellctl
-  sim serve``/``sim up``, the daemon, the servo streamer, the panel in a browser),
-  and every test that creates or removes the system's users and groups: one test
-  at a time, as they were written for.
-* **rest**: every other test and the doctests.
+* **cell**: every test whose simulated devices keep real time (the whole cell in
+  ``cellctl sim serve``/``sim up`` with the daemon, the servo streamer and the panel in
+  a browser; the drivers' and the cell's tests against simulated devices in-process),
+  and every test that creates or removes the system's users and groups: one test at
+  a time, as they were written for.
+* **rest**: every other test (vision, calibration, kinematics, configuration, the
+  ledger, the CLI, the fuzzers) and the doctests: work for the CPU, no clock to keep.
 
 pytest-xdist's schedulers would spread those modules over its workers, so two
 cell tests could run at once and one could remove the groups another relies on:
@@ -24,7 +26,8 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
 #: The cell session's paths; the rest session ignores them.
-CELL = ("tests/sim_backends", "tests/cellctl/daemon", "tests/cellctl/hmi", "tests/cellctl/plant",
+CELL = ("tests/sim_backends", "tests/drivers", "tests/cellctl/daemon", "tests/cellctl/hmi", "tests/cellctl/plant",
+        "tests/cellctl/cell", "tests/cellctl/motion", "tests/cellctl/supervisor",
         "tests/cellctl/calibration/test_calibrate_run_on_cell.py")
 
 
@@ -34,7 +37,7 @@ def commands(args: list[str]) -> dict[str, list[str]]:
     >>> sorted(commands(["-x"]))
     ['cell', 'rest']
     >>> commands([])["rest"][3:5]
-    ['--ignore=tests/sim_backends', '--ignore=tests/cellctl/daemon']
+    ['--ignore=tests/sim_backends', '--ignore=tests/drivers']
     """
     pytest = [sys.executable, "-m", "pytest"]
     return {"cell": [*pytest, *CELL, *args], "rest": [*pytest, *(f"--ignore={p}" for p in CELL), *args]}
