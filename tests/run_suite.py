@@ -11,6 +11,8 @@
 pytest-xdist's schedulers would spread those modules over its workers, so two
 cell tests could run at once and one could remove the groups another relies on:
 two fixed sessions instead, each a plain pytest run with its own temporary folder.
+The rest session runs at nice 10: it takes the CPU time the cell session leaves
+idle, so the cell tests keep the machine as a serial run gave it to them.
 Arguments go to both sessions (as does ``PYTEST_ADDOPTS``); each line of output
 carries its session's name.  Exit code: the cell session's when it failed, else the
 other's (pytest's codes: 0 passed, 1 failures, 2 interrupted, ...).
@@ -18,6 +20,7 @@ other's (pytest's codes: 0 passed, 1 failures, 2 interrupted, ...).
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import threading
@@ -25,6 +28,8 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
+#: The rest session's nice level (the cell session keeps the default).
+REST_NICE = 10
 #: The cell session's paths; the rest session ignores them.
 CELL = ("tests/sim_backends", "tests/drivers", "tests/cellctl/daemon", "tests/cellctl/hmi", "tests/cellctl/plant",
         "tests/cellctl/cell", "tests/cellctl/motion", "tests/cellctl/supervisor",
@@ -58,8 +63,9 @@ def main(args: list[str]) -> int:
     runs: dict[str, tuple[subprocess.Popen, threading.Thread, list[str]]] = {}
     try:
         for name, command in commands(args).items():
+            niceness = REST_NICE if name == "rest" else 0
             process = subprocess.Popen(command, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                       text=True, bufsize=1)
+                                       text=True, bufsize=1, preexec_fn=(lambda: os.nice(niceness)) if niceness else None)
             tail: list[str] = []
             relay = threading.Thread(target=_relay, args=(name, process.stdout, lock, tail), daemon=True)
             relay.start()
