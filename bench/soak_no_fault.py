@@ -60,7 +60,7 @@ def render(reports: list[dict], command: str) -> str:
                      + " | ".join(str(s.get(k, "-")) for k in KEYS) + f" | {verdict} |")
     load = os.getloadavg()
     lines += ["", f"Load average when the table was written (1, 5, 15 min): {load[0]:.1f}, {load[1]:.1f}, "
-              f"{load[2]:.1f} (the machine was shared with other work during the runs).", "", END]
+              f"{load[2]:.1f}.", "", END]
     return "\n".join(lines) + "\n"
 
 
@@ -83,8 +83,7 @@ def main() -> int:
     args = parser.parse_args()
     if args.report:
         paths = args.report
-        command = "cellctl sim soak --faults none --items N --speed K (reports: " + \
-            ", ".join(str(p) for p in paths) + ")"
+        command = None  # from the reports: the soak's own command line for each
     else:
         speeds = args.speed or [1.0, 4.0]
         stamp = time.strftime("%Y%m%d-%H%M%S")
@@ -98,6 +97,9 @@ def main() -> int:
         except (OSError, ValueError) as err:
             print(f"error: {path}: {err}", file=sys.stderr)
             return 2
+    if command is None:
+        command = "; ".join(f"cellctl sim soak --faults none --items {r['summary']['items']} "
+                            f"--speed {r['summary']['speed']:g} --seed {r['summary']['seed']}" for r in reports)
     write(DOC, render(reports, command))
     print(f"wrote {DOC.relative_to(REPO)}", file=sys.stderr)
     return 0 if all(r["summary"].get("ok") for r in reports) else 1
